@@ -28,18 +28,20 @@ TABLE_ROWS = (
     ("mean_reward", "Mean reward"),
     ("hits", "Hit per episode"),
     ("expired", "Expired per episode"),
-    ("mean_reward_per_live_agent_step", "Reward per live agent-step"),
+    ("survivors", "Survivors at the end"),
+    ("mean_reward_per_live_agent_step", "Reward per live agent-step (secondary)"),
     ("kd_ratio", "Kill/death ratio"),
     ("win_rate", "Win rate"),
     ("draw_rate", "Draw rate"),
     ("episode_length", "Episode length"),
 )
 #: Metrics written to the CSV with their interval (``<metric>``, ``<metric>_low``, ``<metric>_high``).
-CSV_METRICS = ("mean_reward", "mean_reward_per_live_agent_step", "hits", "expired", "team_reward", "kd_ratio",
-               "win_rate", "draw_rate", "loss_rate", "episode_length")
+CSV_METRICS = ("mean_reward", "mean_reward_per_live_agent_step", "hits", "expired", "survivors", "team_reward",
+               "kd_ratio", "win_rate", "draw_rate", "loss_rate", "episode_length")
 #: The CSV's columns.
 CSV_COLUMNS = (
     "label", "algo", "model", "env", "opponent", "respawn", "deterministic", "n_agents", "n_opponents", "n_episodes",
+    "max_cycles",
     "hits_total", "expired_total",
     *(name for metric in CSV_METRICS for name in (metric, f"{metric}_low", f"{metric}_high")),
 )
@@ -56,6 +58,9 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--n-episodes", type=int, default=50, help="battles per model (the paper: 50)")
     parser.add_argument("--n-envs", type=int, default=1, help="battles played in parallel")
     parser.add_argument("--respawn", action="store_true", help="respawn dead units (the training setting)")
+    parser.add_argument("--both-protocols", action="store_true",
+                        help="evaluate every model with respawn and without (Table 4 under both protocols; one CSV, "
+                             "the 'respawn' column tells them apart); overrides --respawn")
     parser.add_argument("--stochastic", action="store_true", help="sample actions instead of taking the most likely")
     parser.add_argument("--seed", type=int, default=0, help="seed of the battles (the same for every model)")
     parser.add_argument("--confidence", type=float, default=0.95, help="coverage of the intervals")
@@ -69,9 +74,10 @@ def format_cell(results: dict[str, Any], key: str) -> str:
     value = results[key]
     if key.endswith("_total"):
         return f"{value:.0f}"
+    from sb3_coolman.evaluation import format_interval
+
     digits = 3 if key in ("mean_reward", "mean_reward_per_live_agent_step") else 2
-    low, high = results[f"{key}_ci"]
-    return f"{value:.{digits}f} [{low:.{digits}f}, {high:.{digits}f}]"
+    return f"{value:.{digits}f} {format_interval(results[f'{key}_ci'], results['n_episodes'], digits)}"
 
 
 def markdown_table(labels: list[str], all_results: list[dict[str, Any]]) -> str:
@@ -93,7 +99,8 @@ def csv_row(label: str, algo: str, model: str, env_id: str, results: dict[str, A
     row: dict[str, Any] = dict(
         label=label, algo=algo, model=model, env=env_id, opponent=results["opponent"], respawn=results["respawn"],
         deterministic=results["deterministic"], n_agents=results["n_agents"], n_opponents=results["n_opponents"],
-        n_episodes=results["n_episodes"], hits_total=results["hits_total"], expired_total=results["expired_total"],
+        n_episodes=results["n_episodes"], max_cycles=results.get("max_cycles"), hits_total=results["hits_total"],
+        expired_total=results["expired_total"],
     )
     for metric in CSV_METRICS:
         row[metric] = results[metric]
@@ -111,12 +118,14 @@ def write_csv(path: Path, rows: list[dict[str, Any]]) -> Path:
     return path
 
 
-def evaluate_model(model: Any, n_episodes: int, args: argparse.Namespace, env_kwargs: dict[str, Any]) -> dict[str, Any]:
+def evaluate_model(
+    model: Any, n_episodes: int, args: argparse.Namespace, env_kwargs: dict[str, Any], respawn: bool
+) -> dict[str, Any]:
     """:func:`evaluate_battle` with the script's settings, plus the paper's totals over all episodes."""
     from sb3_coolman.evaluation import evaluate_battle
 
     results = evaluate_battle(
-        model, n_episodes=n_episodes, deterministic=not args.stochastic, respawn=args.respawn,
+        model, n_episodes=n_episodes, deterministic=not args.stochastic, respawn=respawn,
         confidence=args.confidence, n_envs=args.n_envs, seed=args.seed, return_episodes=False, **env_kwargs,
     )
     # Table 4 reports hits and expired summed over its 50 test episodes
@@ -165,19 +174,24 @@ def main(argv: Optional[list[str]] = None) -> Path:
     if args.opponent is not None:
         env_kwargs["opponent"] = args.opponent
     env_kwargs.pop("respawn", None)  # set by --respawn
-    print(f"Battle: {env_kwargs}, respawn={args.respawn}, {args.n_episodes} episodes per model")
+    protocols = (True, False) if args.both_protocols else (bool(args.respawn),)
+    print(f"Battle: {env_kwargs}, respawn={list(protocols)}, {args.n_episodes} episodes per model")
 
-    labels, all_results, rows = [], [], []
+    labels, rows = [], []
+    results_by_protocol: dict[bool, list[dict[str, Any]]] = {respawn: [] for respawn in protocols}
     for algo, path, label in models:
         model = "random" if path is None else zoo.get_algo_class(algo).load(path, device=args.device)
-        results = evaluate_model(model, args.n_episodes, args, env_kwargs)
-        print(f"{label}: mean reward {results['mean_reward']:.4f}, hits {results['hits']:.2f}, expired "
-              f"{results['expired']:.2f}, win rate {results['win_rate']:.2f}")
         labels.append(label)
-        all_results.append(results)
-        rows.append(csv_row(label, algo, str(path or "random"), args.env, results))
-    print()
-    print(markdown_table(labels, all_results))
+        for respawn in protocols:
+            results = evaluate_model(model, args.n_episodes, args, env_kwargs, respawn)
+            print(f"{label} (respawn={respawn}): mean reward {results['mean_reward']:.4f}, hits {results['hits']:.2f}, "
+                  f"expired {results['expired']:.2f}, win rate {results['win_rate']:.2f}")
+            results_by_protocol[respawn].append(results)
+            rows.append(csv_row(label, algo, str(path or "random"), args.env, results))
+    for respawn, all_results in results_by_protocol.items():
+        protocol = "with respawn (every battle lasts max_cycles)" if respawn else "without respawn (ends at a wipe-out)"
+        print(f"\n{args.n_episodes} battles {protocol}:\n")
+        print(markdown_table(labels, all_results))
     csv_path = write_csv(Path(args.csv), rows)
     print(f"\nCSV: {csv_path}")
     return csv_path

@@ -68,16 +68,17 @@ def make_envs(env_kwargs: dict[str, Any], n_envs: int, seed: int, log_path: Path
     :param eval_respawn: evaluate with respawn (default: without, as in the paper's test episodes).
     :return: ``(train_env, eval_env)``.
     """
-    from stable_baselines3.common.vec_env import VecMonitor
 
-    from sb3_coolman.envs import make_battle_vec_env
+    from sb3_coolman.envs import BattleVecMonitor, make_battle_vec_env
 
-    train_env = VecMonitor(make_battle_vec_env(n_envs=n_envs, seed=seed, monitor=False, **env_kwargs), filename=str(log_path))
+    # the battle monitor: a unit's death (respawn) is not the end of its slot's episode
+    train_env = BattleVecMonitor(make_battle_vec_env(n_envs=n_envs, seed=seed, monitor=False, **env_kwargs),
+                                 filename=str(log_path))
     eval_kwargs = {**env_kwargs, "respawn": eval_respawn}
     # one battle copy: SB3's evaluate_policy then hands predict() exactly one team, which is what group models (DGN)
     # need, and its per-slot episode count is the number of battles
     eval_env = make_battle_vec_env(n_envs=1, seed=seed + 10_000, monitor=False, **eval_kwargs)
-    eval_env = VecMonitor(eval_env)
+    eval_env = BattleVecMonitor(eval_env)
     return train_env, eval_env
 
 

@@ -1,15 +1,24 @@
 """
 Battle evaluation with the CooLMAN paper's metrics and 95% confidence intervals over episodes.
 
-The paper (Table 4, Table 1, footnote 2) reports, over 50 test episodes of 500 steps:
+The paper (Table 4, Table 1, footnote 2) reports, over "50 test episodes with each episode over 500 time steps":
 
-- mean reward = total reward / (number of agents x number of time steps) (footnote 2), per episode here;
+- mean reward = total reward / (number of agents x number of time steps) (footnote 2). Here every test episode
+  counts over its full ``max_cycles``: a battle that ends early (a team wiped out, without respawn) adds zero reward
+  for the steps it did not play. The point value pools the episodes, ``sum of learner rewards / (n_agents x
+  max_cycles x n_episodes)``, with a t interval over the per-episode values. (Dividing by a battle's own length
+  instead would reward dying early: the same 4 kills score 0.155 if the team is wiped out at step 16, 0.062 at step 40.)
 - hits: opponents removed; expired: own agents removed.
 
-:func:`evaluate_battle` adds the reward per live agent-step (the same total over the agent-steps actually lived,
-which differs from the paper's figure once agents die without respawn), the kill/death ratio, the win rate, and
-the episode length, each with a 95% confidence interval over episodes: Student's t for means, Wilson's score
-interval for the rates, a percentile bootstrap for the kill/death ratio (a ratio of means).
+:func:`evaluate_battle` adds the reward per live agent-step (a secondary figure: the same total over the
+agent-steps actually lived), survivors, the kill/death ratio, the win rate and the episode length, each with a 95%
+confidence interval over episodes: Student's t for means (cut at 0 for counts), Wilson's score interval for the
+rates, a paired percentile bootstrap for the kill/death ratio (a ratio of sums); all three from scipy.
+
+Two protocols (both reported for Table 4, see docs/RESULTS.md): ``respawn=True``, as in training, every battle lasts
+``max_cycles`` and hits/expired are per ``max_cycles`` steps (the paper's counts, e.g. 412 hits in 50 episodes of
+8 v 8, exceed 8 per episode, so its test episodes respawned); ``respawn=False``, dead units stay dead, a battle ends
+at a wipe-out, and the win rate, survivors and K/D tell who wins.
 
 It evaluates any model of the project the same way: per-agent SB3 models (PPO, DQN, CoolmanPPO: ``predict`` on
 every slot's own observation) and group models whose class sets ``acts_on_groups = True`` (DGN: ``predict`` on each
@@ -17,7 +26,9 @@ battle's whole team, in slot order). A per-agent model trained on N agents runs 
 groups of M.
 """
 
+import inspect
 import math
+import warnings
 from typing import Any, Optional, Sequence
 
 import numpy as np
@@ -26,31 +37,50 @@ from scipy import stats
 from sb3_coolman.common.buffers import alive_slots
 
 #: Metrics averaged over episodes (each gets a Student's t interval).
-MEAN_METRICS = ("mean_reward", "mean_reward_per_live_agent_step", "hits", "expired", "episode_length", "team_reward")
+MEAN_METRICS = (
+    "mean_reward",
+    "mean_reward_per_live_agent_step",
+    "hits",
+    "expired",
+    "survivors",
+    "opponent_survivors",
+    "episode_length",
+    "team_reward",
+)
+#: Counts: their intervals are cut at 0.
+COUNT_METRICS = ("hits", "expired", "survivors", "opponent_survivors", "episode_length")
 
 
-def t_interval(values: Sequence[float], confidence: float = 0.95) -> tuple[float, float]:
+def t_interval(
+    values: Sequence[float], confidence: float = 0.95, lower_bound: Optional[float] = None
+) -> tuple[float, float]:
     """
-    Student's t confidence interval of a mean.
+    Student's t confidence interval of a mean (``scipy.stats.t.interval`` around ``scipy.stats.sem``).
 
     :param values: one value per episode.
     :param confidence: coverage of the interval.
-    :return: (low, high); (nan, nan) with fewer than two values; the mean twice when all values are equal.
+    :param lower_bound: the smallest value the mean can take (0 for counts): the interval is cut there, since the
+        symmetric t interval of a skewed count can reach below it.
+    :return: (low, high); (nan, nan) with fewer than two values (no interval exists); the mean twice when all values
+        are equal.
     """
     values = np.asarray(values, dtype=np.float64)
     if len(values) < 2:
         return (math.nan, math.nan)
     mean = float(values.mean())
-    standard_error = float(values.std(ddof=1)) / math.sqrt(len(values))
+    standard_error = float(stats.sem(values))
     if standard_error == 0.0:
         return (mean, mean)
-    half_width = float(stats.t.ppf(0.5 + confidence / 2, df=len(values) - 1)) * standard_error
-    return (mean - half_width, mean + half_width)
+    low, high = (float(end) for end in stats.t.interval(confidence, df=len(values) - 1, loc=mean, scale=standard_error))
+    if lower_bound is not None:
+        low = max(low, float(lower_bound))
+    return (low, high)
 
 
 def wilson_interval(successes: int, trials: int, confidence: float = 0.95) -> tuple[float, float]:
     """
-    Wilson's score interval of a binomial proportion (well behaved at 0 and 1, unlike the normal approximation).
+    Wilson's score interval of a binomial proportion (``scipy.stats.binomtest(...).proportion_ci``; well behaved at
+    0 and 1, unlike the normal approximation).
 
     :param successes: number of successes.
     :param trials: number of trials.
@@ -59,25 +89,26 @@ def wilson_interval(successes: int, trials: int, confidence: float = 0.95) -> tu
     """
     if trials <= 0:
         return (math.nan, math.nan)
-    z = float(stats.norm.ppf(0.5 + confidence / 2))
-    proportion = successes / trials
-    denominator = 1.0 + z**2 / trials
-    centre = (proportion + z**2 / (2 * trials)) / denominator
-    half_width = z * math.sqrt(proportion * (1 - proportion) / trials + z**2 / (4 * trials**2)) / denominator
-    return (max(0.0, centre - half_width), min(1.0, centre + half_width))
+    interval = stats.binomtest(int(successes), int(trials)).proportion_ci(confidence_level=confidence, method="wilson")
+    return (float(interval.low), float(interval.high))
 
 
-def ratio_of_sums(numerators: np.ndarray, denominators: np.ndarray) -> float:
+def ratio_of_sums(numerators: np.ndarray, denominators: np.ndarray, axis: int = -1) -> Any:
     """
+    ``sum(numerators) / sum(denominators)`` along ``axis`` (the kill/death ratio of a set of episodes).
+
     :param numerators: per-episode numerators (hits).
     :param denominators: per-episode denominators (expired).
-    :return: sum(numerators) / sum(denominators); inf when the denominators sum to 0 (and the numerators do not),
-        nan when both do.
+    :param axis: the episode axis.
+    :return: the ratio; inf where the denominators sum to 0 and the numerators do not, nan where both do
+        (a float for 1-d inputs).
     """
-    numerator, denominator = float(np.sum(numerators)), float(np.sum(denominators))
-    if denominator == 0.0:
-        return math.inf if numerator > 0 else math.nan
-    return numerator / denominator
+    numerator = np.sum(np.asarray(numerators, dtype=np.float64), axis=axis)
+    denominator = np.sum(np.asarray(denominators, dtype=np.float64), axis=axis)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        ratio = np.where(denominator > 0, numerator / np.where(denominator > 0, denominator, 1.0),
+                         np.where(numerator > 0, np.inf, np.nan))
+    return float(ratio) if np.ndim(ratio) == 0 else ratio
 
 
 def bootstrap_ratio_interval(
@@ -88,38 +119,40 @@ def bootstrap_ratio_interval(
     seed: int = 0,
 ) -> tuple[float, float]:
     """
-    Percentile bootstrap interval of ``sum(numerators) / sum(denominators)`` over episodes (resampling whole episodes).
+    Percentile bootstrap interval of ``sum(numerators) / sum(denominators)`` over episodes
+    (``scipy.stats.bootstrap`` with ``paired=True``: whole episodes are resampled).
 
-    Resamples without deaths give an infinite ratio; the quantiles are taken without interpolation so that they
-    stay well defined (an infinite upper end means "no deaths in a sizeable share of resamples").
+    Resamples without deaths give an infinite ratio, so the percentile method is used (BCa's jackknife is undefined
+    there); an infinite upper end means "no deaths in a sizeable share of resamples".
 
     :param numerators: per-episode numerators (hits).
     :param denominators: per-episode denominators (expired).
     :param confidence: coverage of the interval.
     :param n_resamples: bootstrap resamples.
     :param seed: seed of the resampling (fixed, so a report is reproducible).
-    :return: (low, high); (nan, nan) with fewer than two episodes.
+    :return: (low, high); (nan, nan) with fewer than two episodes or without any kill or death.
     """
     numerators = np.asarray(numerators, dtype=np.float64)
     denominators = np.asarray(denominators, dtype=np.float64)
-    n_episodes = len(numerators)
-    if n_episodes < 2:
+    if len(numerators) < 2 or (numerators.sum() == 0 and denominators.sum() == 0):
         return (math.nan, math.nan)
-    rng = np.random.default_rng(seed)
-    # (n_resamples, n_episodes) episode indices -> (n_resamples,) ratios
-    indices = rng.integers(0, n_episodes, size=(n_resamples, n_episodes))
-    numerator_sums = numerators[indices].sum(axis=1)
-    denominator_sums = denominators[indices].sum(axis=1)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        ratios = np.where(denominator_sums > 0, numerator_sums / np.maximum(denominator_sums, 1e-300), np.inf)
-    # 0 / 0 (no kills, no deaths) contributes nothing to either end
-    ratios = ratios[~((numerator_sums == 0) & (denominator_sums == 0))]
-    if len(ratios) == 0:
-        return (math.nan, math.nan)
-    alpha = 1.0 - confidence
-    low = float(np.quantile(ratios, alpha / 2, method="inverted_cdf"))
-    high = float(np.quantile(ratios, 1 - alpha / 2, method="inverted_cdf"))
-    return (low, high)
+    generator = np.random.default_rng(seed)
+    # scipy >= 1.15 calls the generator `rng`, older versions `random_state`
+    rng_argument = "rng" if "rng" in inspect.signature(stats.bootstrap).parameters else "random_state"
+    with warnings.catch_warnings(), np.errstate(invalid="ignore"):
+        # infinite resamples make scipy's degenerate-distribution check subtract inf from inf
+        warnings.simplefilter("ignore", RuntimeWarning)
+        result = stats.bootstrap(
+            (numerators, denominators),
+            ratio_of_sums,
+            paired=True,
+            vectorized=True,
+            n_resamples=n_resamples,
+            confidence_level=confidence,
+            method="percentile",
+            **{rng_argument: generator},
+        )
+    return (float(result.confidence_interval.low), float(result.confidence_interval.high))
 
 
 def _check_model(model: Any, env: Any) -> None:
@@ -191,7 +224,8 @@ def evaluate_battle(
     :param battle_kwargs: :class:`~sb3_coolman.envs.BattleEnv` arguments (``n_agents``, ``n_opponents``,
         ``map_size``, ``max_cycles``, ``opponent``, rewards).
     :return: a dict with ``n_episodes``, ``n_agents``, ``n_opponents``, ``opponent``, and for each metric its value
-        and ``<metric>_ci`` = (low, high): ``mean_reward`` (paper, footnote 2), ``mean_reward_per_live_agent_step``,
+        and ``<metric>_ci`` = (low, high) ((nan, nan) where no interval exists, e.g. one episode):
+        ``mean_reward`` (paper, footnote 2, over ``n_agents x max_cycles`` per episode), ``mean_reward_per_live_agent_step``,
         ``hits``, ``expired``, ``team_reward``, ``episode_length`` (episode means), ``kd_ratio`` (total hits / total
         expired; inf without deaths), ``win_rate``, ``draw_rate``, ``loss_rate``; plus ``episodes`` (list of dicts).
     """
@@ -226,6 +260,7 @@ def _play(model: Any, env: Any, n_episodes: int, deterministic: bool, seed: Opti
     """
     n_agents = int(env.n_agents)
     n_envs = env.num_envs // n_agents
+    max_cycles = int(env.get_attr("max_cycles", indices=[0])[0])
     # SB3's evaluate_policy: copy c plays (n_episodes + c) // n_envs episodes
     targets = np.array([(n_episodes + copy) // n_envs for copy in range(n_envs)], dtype=np.int64)
     counts = np.zeros(n_envs, dtype=np.int64)
@@ -253,25 +288,27 @@ def _play(model: Any, env: Any, n_episodes: int, deterministic: bool, seed: Opti
         episode_starts = np.asarray(dones, dtype=bool)
         for copy in range(n_envs):
             slot = copy * n_agents
-            if not dones[slot]:
+            # a battle ends with its "battle" info on every slot; a done without it is one unit's death (respawn)
+            battle = infos[slot].get("battle")
+            if battle is None:
                 continue
             if counts[copy] < targets[copy]:
-                battle = infos[slot].get("battle")
-                if battle is None:
-                    raise RuntimeError("The battle vec env ended an episode without its 'battle' info.")
-                episodes.append(_episode_record(battle, reward_sums[copy], live_steps[copy], steps[copy]))
+                episodes.append(_episode_record(battle, reward_sums[copy], live_steps[copy], steps[copy], max_cycles))
                 counts[copy] += 1
             reward_sums[copy], live_steps[copy], steps[copy] = 0.0, 0, 0
     return episodes
 
 
-def _episode_record(battle: dict[str, Any], reward_sum: float, live_agent_steps: int, steps: int) -> dict[str, Any]:
+def _episode_record(
+    battle: dict[str, Any], reward_sum: float, live_agent_steps: int, steps: int, max_cycles: int
+) -> dict[str, Any]:
     n_agents = int(battle["n_agents"])
     length = int(battle["length"])
     if length != steps:
         raise RuntimeError(f"The battle info says {length} steps, {steps} were played: the vec env is out of sync.")
     return dict(
-        mean_reward=float(reward_sum) / (n_agents * length),
+        # footnote 2 over the full test episode: steps after a wipe-out add zero reward
+        mean_reward=float(reward_sum) / (n_agents * max_cycles),
         mean_reward_per_live_agent_step=float(reward_sum) / max(int(live_agent_steps), 1),
         team_reward=float(reward_sum),
         battle_team_reward=float(battle["team_reward"]),
@@ -284,6 +321,7 @@ def _episode_record(battle: dict[str, Any], reward_sum: float, live_agent_steps:
         n_agents=n_agents,
         n_opponents=int(battle["n_opponents"]),
         live_agent_steps=int(live_agent_steps),
+        max_cycles=int(max_cycles),
     )
 
 
@@ -307,7 +345,13 @@ def summarize_episodes(episodes: list[dict[str, Any]], confidence: float = 0.95)
     for metric in MEAN_METRICS:
         values = np.array([episode[metric] for episode in episodes], dtype=np.float64)
         results[metric] = float(values.mean())
-        results[f"{metric}_ci"] = t_interval(values, confidence)
+        results[f"{metric}_ci"] = t_interval(values, confidence, lower_bound=0.0 if metric in COUNT_METRICS else None)
+    # the paper's figure, pooled: total reward / (n_agents x max_cycles x episodes); every episode has the same
+    # denominator, so this is also the mean of the per-episode values that the interval is over
+    total_reward = sum(episode["team_reward"] for episode in episodes)
+    agent_steps = sum(episode["n_agents"] * episode.get("max_cycles", episode["episode_length"]) for episode in episodes)
+    results["mean_reward"] = float(total_reward / agent_steps)
+    results["max_cycles"] = episodes[0].get("max_cycles")
     hits = np.array([episode["hits"] for episode in episodes], dtype=np.float64)
     expired = np.array([episode["expired"] for episode in episodes], dtype=np.float64)
     results["kd_ratio"] = ratio_of_sums(hits, expired)
@@ -330,8 +374,25 @@ def format_results(results: dict[str, Any]) -> str:
         f"{results['n_episodes']} episodes, {results['n_agents']} v {results['n_opponents']}, "
         f"opponent {results.get('opponent', '?')}, respawn {results.get('respawn', '?')}"
     ]
-    for metric in ("mean_reward", "mean_reward_per_live_agent_step", "hits", "expired", "kd_ratio", "win_rate",
-                   "draw_rate", "loss_rate", "episode_length"):
-        low, high = results[f"{metric}_ci"]
-        lines.append(f"{metric:<33} {results[metric]:>10.4f}   [{low:.4f}, {high:.4f}]")
+    for metric in ("mean_reward", "mean_reward_per_live_agent_step", "hits", "expired", "survivors", "kd_ratio",
+                   "win_rate", "draw_rate", "loss_rate", "episode_length"):
+        interval = format_interval(results[f"{metric}_ci"], results["n_episodes"])
+        lines.append(f"{metric:<33} {results[metric]:>10.4f}   {interval}")
     return "\n".join(lines)
+
+
+def format_interval(interval: tuple[float, float], n_episodes: int, digits: int = 4) -> str:
+    """
+    ``[low, high]``, or the reason no interval exists (a single episode; a K/D without any kill or death).
+
+    :param interval: (low, high) as :func:`evaluate_battle` gives it.
+    :param n_episodes: the episodes it is over.
+    :param digits: decimals.
+    :return: the text.
+    """
+    low, high = interval
+    if n_episodes < 2:
+        return "(no interval: 1 episode)"
+    if math.isnan(low) or math.isnan(high):
+        return "(no interval: undefined)"
+    return f"[{low:.{digits}f}, {high:.{digits}f}]"

@@ -56,9 +56,11 @@ def test_bootstrap_ratio_interval_brackets_the_ratio_and_handles_no_deaths():
     results = summarize_episodes(
         [
             dict(mean_reward=0.1, mean_reward_per_live_agent_step=0.1, team_reward=1.0, hits=2, expired=0,
-                 episode_length=10, winner="red", n_agents=1, n_opponents=2),
+                 episode_length=10, winner="red", n_agents=1, n_opponents=2, survivors=1, opponent_survivors=0,
+                 max_cycles=10),
             dict(mean_reward=0.3, mean_reward_per_live_agent_step=0.3, team_reward=3.0, hits=2, expired=0,
-                 episode_length=10, winner="red", n_agents=1, n_opponents=2),
+                 episode_length=10, winner="red", n_agents=1, n_opponents=2, survivors=1, opponent_survivors=0,
+                 max_cycles=10),
         ]
     )
     assert math.isinf(results["kd_ratio"]) and results["win_rate"] == 1.0
@@ -103,8 +105,8 @@ def test_evaluate_random_team_metrics_are_consistent():
     assert results["n_episodes"] == 4 and len(results["episodes"]) == 4
     assert (results["n_agents"], results["n_opponents"], results["opponent"]) == (4, 4, "scripted")
     for episode in results["episodes"]:
-        # paper footnote 2: total reward / (number of agents x number of time steps)
-        assert episode["mean_reward"] == pytest.approx(episode["team_reward"] / (4 * episode["episode_length"]))
+        # paper footnote 2 over the whole 40-step test episode, however early the battle ended
+        assert episode["mean_reward"] == pytest.approx(episode["team_reward"] / (4 * 40))
         # the reward summed from the vec env equals the env's own bookkeeping
         assert episode["team_reward"] == pytest.approx(episode["battle_team_reward"], abs=1e-6)
         assert episode["live_agent_steps"] <= 4 * episode["episode_length"]
@@ -117,6 +119,46 @@ def test_evaluate_random_team_metrics_are_consistent():
         low, high = results[f"{metric}_ci"]
         assert low <= results[metric] <= high
     assert "mean_reward" in format_results(results)
+    # pooled: the total reward over n_agents x max_cycles x episodes
+    total = sum(episode["team_reward"] for episode in results["episodes"])
+    assert results["mean_reward"] == pytest.approx(total / (4 * 40 * 4))
+
+
+def test_mean_reward_does_not_reward_dying_early():
+    # same kills and deaths, one battle lost at step 16, the other at step 40: the paper's figure is the same
+    def episode(length):
+        return dict(mean_reward=-0.5 / (8 * 500), mean_reward_per_live_agent_step=0.0, team_reward=19.9, hits=4,
+                    expired=8, episode_length=length, winner="blue", n_agents=8, n_opponents=8, survivors=0,
+                    opponent_survivors=4, max_cycles=500)
+
+    early, late = summarize_episodes([episode(16)] * 2), summarize_episodes([episode(40)] * 2)
+    assert early["mean_reward"] == late["mean_reward"] == pytest.approx(19.9 / (8 * 500))
+
+
+def test_wipe_out_without_respawn_counts_the_unplayed_steps_as_zero():
+    results = evaluate_battle("random", n_episodes=3, opponent="scripted", n_agents=4, n_opponents=4, map_size=10,
+                              max_cycles=150, seed=1)
+    short = [episode for episode in results["episodes"] if episode["episode_length"] < 150]
+    assert short, "the scripted team wipes out a random one before the time limit"
+    for episode in results["episodes"]:
+        assert episode["mean_reward"] == pytest.approx(episode["team_reward"] / (4 * 150))
+
+
+def test_count_intervals_stay_non_negative_and_one_episode_has_none():
+    # a rare count: the symmetric t interval would reach below zero
+    episodes = [
+        dict(mean_reward=0.0, mean_reward_per_live_agent_step=0.0, team_reward=0.0, hits=hits, expired=0,
+             episode_length=10, winner="draw", n_agents=2, n_opponents=2, survivors=2, opponent_survivors=2,
+             max_cycles=10)
+        for hits in (0, 0, 0, 0, 3)
+    ]
+    results = summarize_episodes(episodes)
+    assert results["hits_ci"][0] == 0.0 and results["hits_ci"][1] > results["hits"]
+    raw_low = stats.t.interval(0.95, 4, loc=0.6, scale=stats.sem([0, 0, 0, 0, 3]))[0]
+    assert raw_low < 0.0
+    single = summarize_episodes(episodes[-1:])
+    text = format_results(single)
+    assert "nan" not in text and "no interval: 1 episode" in text
 
 
 def test_random_team_dies_against_scripted_without_respawn():

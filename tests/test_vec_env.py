@@ -56,8 +56,10 @@ def test_slot_is_copy_times_n_agents_plus_agent():
         observations, *_ = vec_env.step(rng.integers(0, 21, vec_env.num_envs))
 
 
-def test_alive_and_died_infos_with_respawn():
-    vec_env = make_battle_vec_env(n_envs=2, seed=0, **{**SMALL, "opponent": "scripted", "max_cycles": 30}, **ZERO_REWARDS)
+def test_alive_and_died_infos_with_respawn_when_deaths_do_not_end_returns():
+    # the paper's reading (death_ends_return=False); the default is in tests/test_death_ends_return.py
+    vec_env = make_battle_vec_env(n_envs=2, seed=0, death_ends_return=False,
+                                  **{**SMALL, "opponent": "scripted", "max_cycles": 30}, **ZERO_REWARDS)
     vec_env.reset()
     n_deaths = 0
     for _ in range(29):
@@ -74,7 +76,8 @@ def test_alive_and_died_infos_with_respawn():
 
 
 def test_time_limit_end_with_respawn():
-    vec_env = make_battle_vec_env(n_envs=2, seed=0, **{**SMALL, "opponent": "scripted"})
+    # deaths do not end returns here, so that every slot ends with the battle (the default is tested elsewhere)
+    vec_env = make_battle_vec_env(n_envs=2, seed=0, death_ends_return=False, **{**SMALL, "opponent": "scripted"})
     vec_env.reset()
     rewards_sum = np.zeros(vec_env.num_envs)
     for step in range(12):

@@ -22,7 +22,7 @@ from sb3_coolman.envs.opponents import (
     make_opponent,
     register_opponent,
 )
-from sb3_coolman.envs.vec_env import BattleVecEnv, BlackDeathWrapper, make_battle_vec_env
+from sb3_coolman.envs.vec_env import BattleVecEnv, BattleVecMonitor, BlackDeathWrapper, make_battle_vec_env
 
 __all__ = [
     "DEFAULT_REWARD_ARGS",
@@ -32,6 +32,7 @@ __all__ = [
     "VIEW_SIZE",
     "BattleEnv",
     "BattleVecEnv",
+    "BattleVecMonitor",
     "BlackDeathWrapper",
     "Opponent",
     "OpponentInputs",

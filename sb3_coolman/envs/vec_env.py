@@ -7,8 +7,8 @@ Data flow::
       -> BlackDeathWrapper (respawn=False only: dead slots stay until the episode ends)
       -> supersuit.pettingzoo_env_to_vec_env_v1          one vec slot per learner
       -> supersuit.concat_vec_envs_v1(n_envs, base_class="stable_baselines3")
-      -> BattleVecEnv (seed forwarding, TimeLimit.truncated, n_agents, n_envs, alive)
-      -> VecMonitor
+      -> BattleVecEnv (seed forwarding, TimeLimit.truncated, deaths that end a unit's return, n_agents, n_envs)
+      -> BattleVecMonitor (VecMonitor whose episodes are battles, not units)
 
 Conventions:
 
@@ -21,6 +21,15 @@ Conventions:
   reward 0, ``alive=False``; its ``done`` stays False until the copy's episode ends (plain SB3 algorithms thus see a
   dead slot as a zero-reward, zero-observation continuation; CooLMAN reads ``alive``/the zero observation).
   SuperSuit's ``black_death_v3`` is not used: it segfaults the engine at the time limit.
+- ``respawn=True`` with ``death_ends_return=True`` (the default): the step a unit dies is terminal for that unit's
+  return. The slot reports ``done=True``, ``infos[i]["unit_ended"] = True``, ``TimeLimit.truncated = False`` and an
+  all-zero ``terminal_observation`` (the unit is dead), while the returned observation is already its replacement's
+  first view: the replacement starts a new trajectory in the same slot, and the battle goes on. So every learner that
+  reads ``dones`` (SB3 PPO and DQN, CoolmanPPO, DGN) stops the dying unit's return there instead of bootstrapping
+  it from the replacement's view (dying would otherwise cost only the -0.01 dead penalty). The battle's end is told
+  by ``infos[i]["battle"]``, not by ``done`` alone; :class:`BattleVecMonitor` records battles, not units.
+  ``death_ends_return=False`` gives the paper's reading ("replaced with another new agent with the same memory", as
+  DGN's reference code): a death only costs the dead penalty and the slot's return goes on.
 - At the end of a copy's episode every slot of that copy gets ``infos[i]["battle"]`` (see
   :meth:`BattleEnv.battle_stats`), ``done=True``, ``infos[i]["terminal_observation"]`` (the last observation; the
   returned one is already the next episode's first, as SB3 wants) and ``infos[i]["TimeLimit.truncated"]``: True when
@@ -30,6 +39,7 @@ Conventions:
   ``reset()``: copy ``c`` gets seed ``s + c``. Auto-resets continue each copy's streams.
 """
 
+import time
 from typing import Any, Dict, List, Optional, Sequence
 
 import numpy as np
@@ -113,15 +123,29 @@ class BattleVecEnv(VecEnvWrapper):
     :param venv: ``concat_vec_envs_v1(..., base_class="stable_baselines3")`` of ``pettingzoo_env_to_vec_env_v1``.
     :param n_agents: learners per battle copy.
     :param seed: seed of the first reset.
+    :param respawn: whether the battles replace dead units (``BattleEnv(respawn=...)``).
+    :param death_ends_return: with ``respawn``, end a dying unit's return at its death step (see the module docstring).
     """
 
-    def __init__(self, venv: VecEnv, n_agents: int, seed: Optional[int] = None) -> None:
+    def __init__(
+        self,
+        venv: VecEnv,
+        n_agents: int,
+        seed: Optional[int] = None,
+        respawn: bool = False,
+        death_ends_return: bool = True,
+    ) -> None:
         super().__init__(venv)
         if self.num_envs % n_agents:
             raise ValueError(f"{self.num_envs} vec slots are not a whole number of {n_agents}-agent copies.")
+        if not isinstance(death_ends_return, (bool, np.bool_)):
+            raise ValueError(f"death_ends_return must be True or False, got {death_ends_return!r}.")
         self.n_agents = n_agents
         self.n_envs = self.num_envs // n_agents
         self.position_channels = POSITION_CHANNELS
+        self.respawn = bool(respawn)
+        self.death_ends_return = bool(death_ends_return)
+        self._zero_observation = np.zeros(self.observation_space.shape, dtype=self.observation_space.dtype)
         self._pending_seed = seed
 
     @property
@@ -186,17 +210,83 @@ class BattleVecEnv(VecEnvWrapper):
             battle = info.get("battle")
             wiped = battle is not None and (battle["survivors"] == 0 or battle["opponent_survivors"] == 0)
             info["TimeLimit.truncated"] = bool(battle is not None and not wiped and info.get("alive", False))
+        if self.respawn and self.death_ends_return:
+            dones = self._end_dead_units(dones, infos)
         return observations, rewards, dones, infos
 
+    def _end_dead_units(self, dones: np.ndarray, infos: List[Dict[str, Any]]) -> np.ndarray:
+        """
+        Make the death step terminal for the unit that died (respawn mode): ``done``, no time-limit bootstrap, an
+        all-zero terminal observation. The replacement's first view stays the returned observation.
 
-def make_battle_vec_env(n_envs: int = 4, seed: Optional[int] = None, monitor: bool = True, **battle_kwargs: Any) -> VecEnv:
+        :param dones: the step's episode ends, one per slot.
+        :param infos: the step's infos, changed in place.
+        :return: the dones with the death steps added.
+        """
+        dones = np.array(dones, dtype=bool)
+        for slot, info in enumerate(infos):
+            if not info.get("died", False):
+                continue
+            info["TimeLimit.truncated"] = False
+            info["terminal_observation"] = self._zero_observation.copy()
+            if not dones[slot]:
+                dones[slot] = True
+                info["unit_ended"] = True
+        return dones
+
+
+class BattleVecMonitor(VecMonitor):
+    """
+    SB3's ``VecMonitor`` for battle vec envs: an episode is a battle, so the done of a unit that died while its
+    battle goes on (``infos[i]["unit_ended"]``, see :class:`BattleVecEnv`) neither closes the slot's episode record nor
+    writes a row; the slot's return and length run on to the battle's end.
+
+    :param venv: the battle vec env.
+    :param filename: the monitor CSV (``None``: none).
+    :param info_keywords: info keys written with every episode.
+    """
+
+    def step_wait(self) -> VecEnvStepReturn:
+        obs, rewards, dones, infos = self.venv.step_wait()
+        self.episode_returns += rewards
+        self.episode_lengths += 1
+        new_infos = list(infos[:])
+        for i in range(len(dones)):
+            # CooLMAN: a unit's death in a battle that goes on is not the end of the slot's episode
+            if dones[i] and not infos[i].get("unit_ended", False):
+                info = infos[i].copy()
+                episode_return = self.episode_returns[i]
+                episode_length = self.episode_lengths[i]
+                episode_info = {"r": episode_return, "l": episode_length, "t": round(time.time() - self.t_start, 6)}
+                for key in self.info_keywords:
+                    episode_info[key] = info[key]
+                info["episode"] = episode_info
+                self.episode_count += 1
+                self.episode_returns[i] = 0
+                self.episode_lengths[i] = 0
+                if self.results_writer:
+                    self.results_writer.write_row(episode_info)
+                new_infos[i] = info
+        return obs, rewards, dones, new_infos
+
+
+def make_battle_vec_env(
+    n_envs: int = 4,
+    seed: Optional[int] = None,
+    monitor: bool = True,
+    death_ends_return: bool = True,
+    **battle_kwargs: Any,
+) -> VecEnv:
     """
     ``n_envs`` copies of :class:`BattleEnv` as one SB3 ``VecEnv`` of ``n_envs * n_agents`` slots (see the module
     docstring for slots, infos, dead slots and seeding).
 
     :param n_envs: battle copies.
     :param seed: seed of the first reset (copy ``c`` gets ``seed + c``); ``None`` draws fresh entropy per copy.
-    :param monitor: wrap in ``VecMonitor`` (episode reward/length per slot in ``infos[i]["episode"]``).
+    :param monitor: wrap in :class:`BattleVecMonitor` (battle reward/length per slot in ``infos[i]["episode"]``).
+    :param death_ends_return: with ``respawn=True``, a unit's death ends its return (``done`` for that slot, no
+        bootstrap from the replacement; see the module docstring). ``False``: the paper's reading, the slot's return
+        runs through deaths. No effect without respawn, where a dead unit's slot stays dead.
     :param battle_kwargs: :class:`BattleEnv` arguments (``n_agents``, ``n_opponents``, ``map_size``, ``max_cycles``,
         ``opponent``, ``respawn``, ``render_mode``, rewards).
     :return: the vec env, with ``n_agents`` and ``n_envs`` attributes.
@@ -208,8 +298,10 @@ def make_battle_vec_env(n_envs: int = 4, seed: Optional[int] = None, monitor: bo
     markov_env = ss.pettingzoo_env_to_vec_env_v1(parallel_env)
     # cloudpickle copies: every copy rebuilds its BattleEnv from its arguments and makes its RNGs at reset
     concat_env = ss.concat_vec_envs_v1(markov_env, int(n_envs), num_cpus=0, base_class="stable_baselines3")
-    vec_env: VecEnv = BattleVecEnv(concat_env, n_agents=env.n_agents, seed=seed)
+    vec_env: VecEnv = BattleVecEnv(
+        concat_env, n_agents=env.n_agents, seed=seed, respawn=env.respawn, death_ends_return=death_ends_return
+    )
     env.close()
     if monitor:
-        vec_env = VecMonitor(vec_env)
+        vec_env = BattleVecMonitor(vec_env)
     return vec_env
