@@ -100,9 +100,24 @@ class GroupedRolloutBuffer(RolloutBuffer):
         super().__init__(buffer_size, observation_space, action_space, device, gae_lambda, gamma, n_envs)
 
     def reset(self) -> None:
-        # CooLMAN: also track which slots hold a live agent
+        # CooLMAN: also track which slots hold a live agent, and the online critic's values (for clip_range_vf)
         self.alive_mask = np.zeros((self.buffer_size, self.n_envs), dtype=np.float32)
+        self.online_values = np.zeros((self.buffer_size, self.n_envs), dtype=np.float32)
         super().reset()
+
+    def set_online_values(self, online_values: np.ndarray) -> None:
+        """
+        The online critic's value of every sample, as at collection time, which ``clip_range_vf`` clips around
+        (``old_online_values`` of the minibatches). Call it on the full buffer, before :meth:`get`.
+
+        Shapes:
+            - online_values: (n_steps, n_envs)
+
+        :param online_values: one value per step and slot.
+        """
+        if self.generator_ready:
+            raise RuntimeError("set_online_values must be called before get() flattens the buffer.")
+        self.online_values = np.asarray(online_values, dtype=np.float32).reshape(self.buffer_size, self.n_envs)
 
     def add(
         self,
@@ -185,6 +200,7 @@ class GroupedRolloutBuffer(RolloutBuffer):
                 "advantages",
                 "returns",
                 "alive_mask",  # CooLMAN
+                "online_values",  # CooLMAN
             ]
             for tensor in _tensor_names:
                 # (n_steps, n_envs, ...) -> (n_envs * n_steps, ...): flat index slot * n_steps + step
@@ -216,5 +232,6 @@ class GroupedRolloutBuffer(RolloutBuffer):
             self.advantages[batch_inds].flatten(),
             self.returns[batch_inds].flatten(),
             self.alive_mask[batch_inds].flatten(),  # CooLMAN
+            self.online_values[batch_inds].flatten(),  # CooLMAN
         )
         return GroupedRolloutBufferSamples(*tuple(map(self.to_torch, data)))

@@ -25,6 +25,7 @@ from stable_baselines3.common.utils import polyak_update
 from torch import nn
 
 from sb3_coolman.common.critic import HeatDiffusedCritic
+from sb3_coolman.common.precision import encode, with_fast_adam
 from sb3_coolman.common.torch_layers import GridCNN
 
 
@@ -72,6 +73,8 @@ class GroupCritic(nn.Module):
         self.latent_net = latent_net
         self.heat_critic = heat_critic
         self.n_agents = n_agents
+        #: autocast dtype of the encoder (None: float32); a run-time setting, not a parameter
+        self.encoder_dtype: Optional[th.dtype] = None
 
     def forward(
         self,
@@ -90,7 +93,7 @@ class GroupCritic(nn.Module):
         n_rows = alive.shape[0]
         n_groups = n_rows // self.n_agents
         if features is None:
-            features = self.features_extractor(observations)
+            features = encode(self.features_extractor, observations, self.encoder_dtype)
         latent = self.latent_net(features)
         # (n_groups * n_agents, F) -> (n_groups, n_agents, F): rows g * n_agents + a are the agents of group g
         embeddings = latent.view(n_groups, self.n_agents, latent.shape[-1])
@@ -333,9 +336,73 @@ class CoolmanActorCriticPolicy(ActorCriticPolicy):
         target_ids = {id(param) for param in self.target_critic.parameters()}
         trained = [param for param in self.parameters() if id(param) not in target_ids]
         # Setup optimizer with initial learning rate
-        self.optimizer = self.optimizer_class(trained, lr=lr_schedule(1), **self.optimizer_kwargs)  # type: ignore[call-arg]
+        # CooLMAN: fused (or multi-tensor) Adam unless the user chose otherwise; not written into optimizer_kwargs, so
+        # a saved model loads on a torch without a fused kernel
+        optimizer_kwargs = with_fast_adam(self.optimizer_class, self.optimizer_kwargs, "cpu")
+        self.optimizer = self.optimizer_class(trained, lr=lr_schedule(1), **optimizer_kwargs)  # type: ignore[call-arg]
+        #: autocast dtype of the encoders (None: float32), set by :meth:`set_precision`
+        self.encoder_dtype: Optional[th.dtype] = None
 
     # -- helpers -----------------------------------------------------------------------------------------------
+    def set_precision(self, dtype: Optional[th.dtype]) -> None:
+        """
+        Run the encoders (actor's and both critics') under autocast to ``dtype`` (``None``: float32). Weights,
+        the heat kernel, the heads and the losses stay float32 (see :mod:`sb3_coolman.common.precision`).
+
+        :param dtype: ``None``, ``th.bfloat16`` or ``th.float16``
+        """
+        self.encoder_dtype = dtype
+        self.critic.encoder_dtype = dtype
+        self.target_critic.encoder_dtype = dtype
+
+    @property
+    def k_neighbors(self) -> int:
+        """Neighbourhood size K of eq. 23, the same in the critic and the target critic."""
+        return self.critic.heat_critic.k_neighbors
+
+    @k_neighbors.setter
+    def k_neighbors(self, value: int) -> None:
+        # both critics at once: the target critic gives every GAE value, and save() writes the critic's K
+        self.critic.heat_critic.k_neighbors = value
+        self.target_critic.heat_critic.k_neighbors = value
+        self.heat_critic_kwargs["k_neighbors"] = self.critic.heat_critic.k_neighbors
+
+    def actor_parameters(self) -> list[nn.Parameter]:
+        """The trained parameters outside the critic (the actor's encoder, layers and head, ``log_std``)."""
+        critic_ids = {id(param) for param in self.critic.parameters()} | {id(p) for p in self.target_critic.parameters()}
+        return [param for param in self.parameters() if id(param) not in critic_ids]
+
+    def critic_parameters(self) -> list[nn.Parameter]:
+        """The critic's trained parameters (its encoder, unless shared with the actor, and the heat critic)."""
+        return list(self.critic.parameters())
+
+    def clip_gradients(self, max_norm: float) -> None:
+        """
+        Clip the gradient norm of the actor and of the critic separately, each at ``max_norm``: they are separate
+        networks (the paper's actor and critic), so the critic's larger value gradients do not shrink the actor's
+        step. With a shared encoder they are one network and are clipped together.
+
+        :param max_norm: the largest gradient norm of each network
+        """
+        if self.share_features_extractor:
+            th.nn.utils.clip_grad_norm_(self.parameters(), max_norm)
+            return
+        th.nn.utils.clip_grad_norm_(self.actor_parameters(), max_norm)
+        th.nn.utils.clip_grad_norm_(self.critic_parameters(), max_norm)
+
+    def extract_features(  # type: ignore[override]
+        self, obs: PyTorchObs, features_extractor: Optional[BaseFeaturesExtractor] = None
+    ) -> Union[th.Tensor, tuple[th.Tensor, th.Tensor]]:
+        """SB3's feature extraction (``get_distribution``, ``predict``), with the encoders under the policy's autocast."""
+        # CooLMAN: autocast the encoders, float32 features out
+        if self.encoder_dtype is None:
+            return super().extract_features(obs, features_extractor)
+        with th.autocast(device_type=self.device.type, dtype=self.encoder_dtype):
+            features = super().extract_features(obs, features_extractor)
+        if isinstance(features, tuple):
+            return tuple(feature.float() for feature in features)
+        return features.float()
+
     def set_training_mode(self, mode: bool) -> None:
         """
         Put the policy in training or evaluation mode; the target critic always stays in evaluation mode.
@@ -415,7 +482,7 @@ class CoolmanActorCriticPolicy(ActorCriticPolicy):
         """
         self._check_group_rows(obs)
         preprocessed_obs = preprocess_obs(obs, self.observation_space, normalize_images=self.normalize_images)
-        latent_pi = self.mlp_extractor.forward_actor(self.pi_features_extractor(preprocessed_obs))
+        latent_pi = self.mlp_extractor.forward_actor(encode(self.pi_features_extractor, preprocessed_obs, self.encoder_dtype))
         distribution = self._get_action_dist_from_latent(latent_pi)
         actions = distribution.get_actions(deterministic=deterministic)
         log_prob = distribution.log_prob(actions)
@@ -439,7 +506,7 @@ class CoolmanActorCriticPolicy(ActorCriticPolicy):
         assert isinstance(obs, th.Tensor)
         self._check_group_rows(obs)
         preprocessed_obs = preprocess_obs(obs, self.observation_space, normalize_images=self.normalize_images)
-        pi_features = self.pi_features_extractor(preprocessed_obs)
+        pi_features = encode(self.pi_features_extractor, preprocessed_obs, self.encoder_dtype)
         latent_pi = self.mlp_extractor.forward_actor(pi_features)
         distribution = self._get_action_dist_from_latent(latent_pi)
         log_prob = distribution.log_prob(actions)

@@ -16,7 +16,7 @@ class GroupedRolloutBufferSamples(NamedTuple):
     Shapes (``n_rows = n_groups * n_agents``):
         - observations: (n_rows, *obs_shape)
         - actions: (n_rows, action_dim)
-        - old_values, old_log_prob, advantages, returns, alive_mask: (n_rows,)
+        - old_values, old_log_prob, advantages, returns, alive_mask, old_online_values: (n_rows,)
 
     :param observations: each agent's own observation.
     :param actions: the action taken (float, as in SB3's ``RolloutBufferSamples``).
@@ -26,6 +26,8 @@ class GroupedRolloutBufferSamples(NamedTuple):
     :param returns: the critic's regression target ``A^GAE + V_phi(o_t)`` (eq. 20, see docs/DEVIATIONS.md).
     :param alive_mask: 1.0 where the slot holds a live agent (its observation is not all zeros), else 0.0.
         Dead slots are left out of both losses.
+    :param old_online_values: the online critic's value at collection time (what ``clip_range_vf`` clips around;
+        zeros unless the update computed them).
     """
 
     observations: th.Tensor
@@ -35,3 +37,4 @@ class GroupedRolloutBufferSamples(NamedTuple):
     advantages: th.Tensor
     returns: th.Tensor
     alive_mask: th.Tensor
+    old_online_values: th.Tensor

@@ -16,6 +16,7 @@ from stable_baselines3.common.vec_env import VecEnv, unwrap_vec_normalize
 
 from sb3_coolman.common.buffers import GroupedRolloutBuffer, alive_slots
 from sb3_coolman.common.policies import CoolmanActorCriticPolicy
+from sb3_coolman.common.precision import PRECISIONS, resolve_precision
 from sb3_coolman.coolman.policies import CnnPolicy, MlpPolicy
 
 SelfCoolmanPPO = TypeVar("SelfCoolmanPPO", bound="CoolmanPPO")
@@ -59,22 +60,31 @@ class CoolmanPPO(PPO):
     :param gae_lambda: factor for trade-off of bias vs variance for Generalized Advantage Estimator
     :param clip_range: clipping parameter, it can be a function of the current progress remaining (from 1 to 0)
     :param clip_range_vf: clipping parameter for the value function, it can be a function of the current progress
-        remaining (from 1 to 0). ``None`` (default): no clipping.
+        remaining (from 1 to 0). ``None`` (default): no clipping. CooLMAN: the online critic is clipped around its
+        own values at collection time (computed once at the start of each update), not around the target critic's
+        ``old_values``, whose lag would otherwise zero the value gradient.
     :param normalize_advantage: whether to normalize or not the advantage (over the live agents of a minibatch)
     :param ent_coef: entropy coefficient for the loss calculation
     :param vf_coef: value function coefficient for the loss calculation
-    :param max_grad_norm: the maximum value for the gradient clipping
+    :param max_grad_norm: the maximum value for the gradient clipping, applied to the actor and to the critic
+        separately (they are separate networks; with a shared encoder, to both together)
     :param use_sde: whether to use generalized State Dependent Exploration (needs continuous actions, which
         CoolmanPPO does not take: kept for SB3 compatibility)
     :param sde_sample_freq: sample a new noise matrix every n steps when using gSDE
     :param rollout_buffer_class: rollout buffer class, a subclass of
         :class:`~sb3_coolman.common.buffers.GroupedRolloutBuffer` (``None``: that class)
     :param rollout_buffer_kwargs: keyword arguments to pass to the rollout buffer on creation
-    :param target_kl: limit the KL divergence between updates (``None``: no limit)
+    :param target_kl: limit the KL divergence between updates (``None``: no limit). CooLMAN: once the approximate
+        KL of a minibatch exceeds ``1.5 * target_kl``, the actor stops for the rest of the update while the critic
+        finishes its epochs (with a shared encoder both stop, as in SB3)
     :param n_agents: agents per env copy (``None``: read from the env's ``n_agents`` attribute)
     :param tau: soft update coefficient of the target critic, ``phi <- tau * theta + (1 - tau) * phi``
         (the paper's beta, Table 3: 0.01); 1.0 copies the critic
     :param target_update_interval: update the target critic every this many gradient steps (not env steps)
+    :param precision: the encoders' arithmetic: ``"auto"`` (bfloat16 autocast on a CPU with AMX or AVX-512 BF16
+        and on CUDA, float16 with a gradient scaler on a GPU without bfloat16, else float32), ``"fp32"``,
+        ``"bf16"`` or ``"fp16"`` (CUDA). The heat kernel, heads, losses and optimizer stay float32; weights are
+        float32, so a model loads and runs under any precision (see :mod:`sb3_coolman.common.precision`)
     :param stats_window_size: window size for the rollout logging, specifying the number of episodes to average
         the reported success rate, mean episode length, and mean reward over
     :param tensorboard_log: the log location for tensorboard (if None, no logging)
@@ -121,6 +131,7 @@ class CoolmanPPO(PPO):
         n_agents: Optional[int] = None,
         tau: float = 0.01,
         target_update_interval: int = 1,
+        precision: str = "auto",
         stats_window_size: int = 100,
         tensorboard_log: Optional[str] = None,
         policy_kwargs: Optional[dict[str, Any]] = None,
@@ -164,6 +175,8 @@ class CoolmanPPO(PPO):
         self.n_agents = n_agents
         self.tau = tau
         self.target_update_interval = target_update_interval
+        self.precision = precision
+        self._grad_scaler: Optional[th.amp.GradScaler] = None
         # gradient steps taken so far, the clock of target_update_interval (saved with the model)
         self._n_gradient_steps = 0
 
@@ -221,6 +234,8 @@ class CoolmanPPO(PPO):
             )
         if isinstance(self.tau, bool) or not isinstance(self.tau, (float, int)) or not 0.0 < self.tau <= 1.0:
             raise ValueError(f"tau must be in (0, 1] (1.0 copies the critic into the target), got {self.tau!r}.")
+        if self.precision not in PRECISIONS:
+            raise ValueError(f"precision must be one of {PRECISIONS}, got {self.precision!r}.")
         if not _is_positive_int(self.target_update_interval):
             raise ValueError(
                 "target_update_interval counts gradient steps and must be a positive int, "
@@ -304,6 +319,28 @@ class CoolmanPPO(PPO):
             self.rollout_buffer_class = GroupedRolloutBuffer
         self.rollout_buffer_kwargs = {**self.rollout_buffer_kwargs, "n_agents": self.n_agents}
         super()._setup_model()
+        # CooLMAN: the encoders' autocast (a run-time setting: the weights stay float32)
+        encoder_dtype = resolve_precision(self.precision, self.device)
+        self.policy.set_precision(encoder_dtype)
+        self._grad_scaler = th.amp.GradScaler("cuda") if encoder_dtype == th.float16 else None
+
+    def _excluded_save_params(self) -> list[str]:
+        # CooLMAN: the gradient scaler is rebuilt from `precision` on load
+        return [*super()._excluded_save_params(), "_grad_scaler"]
+
+    def save(self, path: Any, exclude: Optional[Any] = None, include: Optional[Any] = None) -> None:
+        """
+        Save the model (SB3's ``save``), with the policy's current K written into ``policy_kwargs`` so that ``load``
+        rebuilds the critics with the K they were last set to (``model.policy.k_neighbors = ...``).
+
+        :param path: path to the file where the model will be saved
+        :param exclude: names of parameters that should be excluded in addition to the default ones
+        :param include: names of parameters that might be excluded but should be included anyway
+        """
+        # CooLMAN: K set after construction must survive load, which builds the policy from policy_kwargs
+        if getattr(self, "policy", None) is not None:
+            self.policy_kwargs = {**self.policy_kwargs, "k_neighbors": self.policy.k_neighbors}
+        super().save(path, exclude=exclude, include=include)
 
     def _bootstrap_truncations(self, rewards: np.ndarray, dones: np.ndarray, infos: list[dict], new_obs: np.ndarray) -> None:
         """
@@ -451,8 +488,11 @@ class CoolmanPPO(PPO):
         # Compute current clip range
         clip_range = self.clip_range(self._current_progress_remaining)  # type: ignore[operator]
         # Optional: clip range for the value function
+        clip_range_vf = None
         if self.clip_range_vf is not None:
             clip_range_vf = self.clip_range_vf(self._current_progress_remaining)  # type: ignore[operator]
+            # CooLMAN: clip around the online critic's own values at collection time, not the target's old_values
+            self._store_online_values()
 
         entropy_losses = []
         pg_losses, value_losses = [], []
@@ -461,7 +501,11 @@ class CoolmanPPO(PPO):
         approx_kl_divs = []
         loss = None
         rollout_data = None
+        last_online_values = None
 
+        # CooLMAN: the KL limit stops the actor; the critic (a separate network) finishes its epochs
+        actor_training = True
+        stop_all_on_kl = self.policy.share_features_extractor
         continue_training = True
         # train for n_epochs epochs
         for epoch in range(self.n_epochs):
@@ -474,88 +518,80 @@ class CoolmanPPO(PPO):
                 if n_live == 0:
                     continue
 
-                actions = rollout_data.actions
-                if isinstance(self.action_space, spaces.Discrete):
-                    # Convert discrete action from float to long
-                    actions = rollout_data.actions.long().flatten()
+                if actor_training:
+                    actions = rollout_data.actions
+                    if isinstance(self.action_space, spaces.Discrete):
+                        # Convert discrete action from float to long
+                        actions = rollout_data.actions.long().flatten()
 
-                # CooLMAN: online critic over whole groups; the minibatch rows are n_groups * n_agents, slot order
-                values, log_prob, entropy = self.policy.evaluate_actions(rollout_data.observations, actions)
+                    # CooLMAN: online critic over whole groups; the minibatch rows are n_groups * n_agents, slot order
+                    values, log_prob, entropy = self.policy.evaluate_actions(rollout_data.observations, actions)
+                else:
+                    # CooLMAN: the actor has stopped (target_kl): the critic alone
+                    values = self.policy.predict_online_values(rollout_data.observations)
                 values = values.flatten()
                 attention_entropy = self.policy.critic.heat_critic.last_attention_entropy
                 if attention_entropy is not None:
                     attention_entropies.append(attention_entropy)
-                # Normalize advantage
-                advantages = rollout_data.advantages
-                # Normalization does not make sense if mini batchsize == 1, see GH issue #325
-                if self.normalize_advantage and n_live > 1:
-                    # CooLMAN: statistics of the live agents only
-                    advantages = (advantages - advantages[mask].mean()) / (advantages[mask].std() + 1e-8)
 
-                # ratio between old and new policy, should be one at the first iteration
-                ratio = th.exp(log_prob - rollout_data.old_log_prob)
-
-                # clipped surrogate loss (eq. 22), CooLMAN: over live agents
-                policy_loss_1 = advantages * ratio
-                policy_loss_2 = advantages * th.clamp(ratio, 1 - clip_range, 1 + clip_range)
-                policy_loss = -th.min(policy_loss_1, policy_loss_2)[mask].mean()
-
-                # Logging
-                pg_losses.append(policy_loss.item())
-                clip_fraction = th.mean((th.abs(ratio - 1) > clip_range).float()[mask]).item()
-                clip_fractions.append(clip_fraction)
-
-                if self.clip_range_vf is None:
-                    # No clipping
-                    values_pred = values
-                else:
-                    # Clip the difference between old and new value
-                    # NOTE: this depends on the reward scaling
-                    values_pred = rollout_data.old_values + th.clamp(
-                        values - rollout_data.old_values, -clip_range_vf, clip_range_vf
-                    )
-                # CooLMAN: joint critic loss over all live agents (eq. 19) on y = A^GAE + V_phi(o_t) (eq. 20),
-                # a mean rather than a sum over agents, so that vf_coef keeps its meaning for any n_agents
-                value_loss = ((rollout_data.returns - values_pred) ** 2)[mask].mean()
+                value_loss = self._value_loss(values, rollout_data, mask, clip_range_vf)
                 value_losses.append(value_loss.item())
+                loss = self.vf_coef * value_loss
 
-                # Entropy loss favor exploration
-                if entropy is None:
-                    # Approximate entropy when no analytical form
-                    entropy_loss = -th.mean(-log_prob[mask])
-                else:
-                    entropy_loss = -th.mean(entropy[mask])
+                if actor_training:
+                    # Normalize advantage
+                    advantages = rollout_data.advantages
+                    # Normalization does not make sense if mini batchsize == 1, see GH issue #325
+                    if self.normalize_advantage and n_live > 1:
+                        # CooLMAN: statistics of the live agents only
+                        advantages = (advantages - advantages[mask].mean()) / (advantages[mask].std() + 1e-8)
 
-                entropy_losses.append(entropy_loss.item())
+                    # ratio between old and new policy, should be one at the first iteration
+                    ratio = th.exp(log_prob - rollout_data.old_log_prob)
 
-                loss = policy_loss + self.ent_coef * entropy_loss + self.vf_coef * value_loss
+                    # clipped surrogate loss (eq. 22), CooLMAN: over live agents
+                    policy_loss_1 = advantages * ratio
+                    policy_loss_2 = advantages * th.clamp(ratio, 1 - clip_range, 1 + clip_range)
+                    policy_loss = -th.min(policy_loss_1, policy_loss_2)[mask].mean()
 
-                # Calculate approximate form of reverse KL Divergence for early stopping
-                # see issue #417: https://github.com/DLR-RM/stable-baselines3/issues/417
-                # and discussion in PR #419: https://github.com/DLR-RM/stable-baselines3/pull/419
-                # and Schulman blog: http://joschu.net/blog/kl-approx.html
-                with th.no_grad():
-                    log_ratio = log_prob - rollout_data.old_log_prob
-                    approx_kl_div = th.mean(((th.exp(log_ratio) - 1) - log_ratio)[mask]).cpu().numpy()
-                    approx_kl_divs.append(approx_kl_div)
+                    # Logging
+                    pg_losses.append(policy_loss.item())
+                    clip_fraction = th.mean((th.abs(ratio - 1) > clip_range).float()[mask]).item()
+                    clip_fractions.append(clip_fraction)
 
-                if self.target_kl is not None and approx_kl_div > 1.5 * self.target_kl:
-                    continue_training = False
-                    if self.verbose >= 1:
-                        print(f"Early stopping at step {epoch} due to reaching max kl: {approx_kl_div:.2f}")
-                    break
+                    # Entropy loss favor exploration
+                    if entropy is None:
+                        # Approximate entropy when no analytical form
+                        entropy_loss = -th.mean(-log_prob[mask])
+                    else:
+                        entropy_loss = -th.mean(entropy[mask])
+
+                    entropy_losses.append(entropy_loss.item())
+
+                    loss = policy_loss + self.ent_coef * entropy_loss + loss
+
+                    # Calculate approximate form of reverse KL Divergence for early stopping
+                    # see issue #417: https://github.com/DLR-RM/stable-baselines3/issues/417
+                    # and discussion in PR #419: https://github.com/DLR-RM/stable-baselines3/pull/419
+                    # and Schulman blog: http://joschu.net/blog/kl-approx.html
+                    with th.no_grad():
+                        log_ratio = log_prob - rollout_data.old_log_prob
+                        approx_kl_div = th.mean(((th.exp(log_ratio) - 1) - log_ratio)[mask]).cpu().numpy()
+                        approx_kl_divs.append(approx_kl_div)
+
+                    if self.target_kl is not None and approx_kl_div > 1.5 * self.target_kl:
+                        if self.verbose >= 1:
+                            print(f"Early stopping at step {epoch} due to reaching max kl: {approx_kl_div:.2f}")
+                        if stop_all_on_kl:
+                            continue_training = False
+                            break
+                        # CooLMAN: this minibatch and the rest of the update train the critic only
+                        actor_training = False
+                        loss = self.vf_coef * value_loss
 
                 # Optimization step
-                self.policy.optimizer.zero_grad()
-                loss.backward()
-                # Clip grad norm
-                th.nn.utils.clip_grad_norm_(self.policy.parameters(), self.max_grad_norm)
-                self.policy.optimizer.step()
-
-                # CooLMAN: soft update of the target critic, counted in gradient steps
-                self._n_gradient_steps += 1
-                if self._n_gradient_steps % self.target_update_interval == 0:
-                    self.policy.update_target_critic(self.tau)
+                self._gradient_step(loss)
+                last_online_values = values.detach()
 
             self._n_updates += 1
             if not continue_training:
@@ -569,11 +605,12 @@ class CoolmanPPO(PPO):
 
         # Logs
         if loss is not None:
-            self.logger.record("train/entropy_loss", np.mean(entropy_losses))
-            self.logger.record("train/policy_gradient_loss", np.mean(pg_losses))
-            self.logger.record("train/value_loss", np.mean(value_losses))
-            self.logger.record("train/approx_kl", np.mean(approx_kl_divs))
-            self.logger.record("train/clip_fraction", np.mean(clip_fractions))
+            # CooLMAN: figures of the actor exist only for the minibatches it trained on
+            for name, figures in (("entropy_loss", entropy_losses), ("policy_gradient_loss", pg_losses),
+                                  ("clip_fraction", clip_fractions), ("value_loss", value_losses),
+                                  ("approx_kl", approx_kl_divs)):
+                if figures:
+                    self.logger.record(f"train/{name}", np.mean(figures))
             self.logger.record("train/loss", loss.item())
         self.logger.record("train/explained_variance", explained_var)
         if hasattr(self.policy, "log_std"):
@@ -584,15 +621,95 @@ class CoolmanPPO(PPO):
         if self.clip_range_vf is not None:
             self.logger.record("train/clip_range_vf", clip_range_vf)
         # CooLMAN: the heat-diffused critic's own figures
-        self._record_critic_figures(rollout_data, attention_entropies)
+        self.logger.record("train/actor_stopped_by_kl", float(not actor_training))
+        self._record_critic_figures(rollout_data, attention_entropies, last_online_values)
 
-    def _record_critic_figures(self, rollout_data: Any, attention_entropies: list[float]) -> None:
+    @staticmethod
+    def _value_loss(values: th.Tensor, rollout_data: Any, mask: th.Tensor, clip_range_vf: Optional[float]) -> th.Tensor:
+        """
+        The joint critic loss over all live agents (eq. 19) on ``y = A^GAE + V_phi(o_t)`` (eq. 20): a mean rather than
+        a sum over agents, so that ``vf_coef`` keeps its meaning for any ``n_agents``. With ``clip_range_vf`` the
+        online values are clipped around the online critic's own values at collection time.
+
+        Shapes:
+            - values, mask: (n_rows,)
+
+        :param values: the online critic's values
+        :param rollout_data: the minibatch
+        :param mask: live agents
+        :param clip_range_vf: the value clip range (``None``: no clipping)
+        :return: the loss
+        """
+        if clip_range_vf is None:
+            # No clipping
+            values_pred = values
+        else:
+            # Clip the difference between old and new value
+            # NOTE: this depends on the reward scaling
+            # CooLMAN: around the online critic's values at collection time, not the target's old_values
+            values_pred = rollout_data.old_online_values + th.clamp(
+                values - rollout_data.old_online_values, -clip_range_vf, clip_range_vf
+            )
+        return ((rollout_data.returns - values_pred) ** 2)[mask].mean()
+
+    def _gradient_step(self, loss: th.Tensor) -> None:
+        """
+        One optimizer step on ``loss``: backward (scaled under float16 autocast), the gradient clip of each network,
+        the step, then the target critic's soft update every ``target_update_interval`` gradient steps.
+
+        :param loss: the minibatch's loss
+        """
+        self.policy.optimizer.zero_grad(set_to_none=True)
+        # CooLMAN: float16 autocast (CUDA without bfloat16) scales the loss; bf16 and fp32 need no scaler
+        scaler = self._grad_scaler
+        if scaler is not None:
+            scaler.scale(loss).backward()
+            scaler.unscale_(self.policy.optimizer)
+        else:
+            loss.backward()
+        # Clip grad norm, CooLMAN: of the actor and of the critic separately
+        self.policy.clip_gradients(self.max_grad_norm)
+        if scaler is not None:
+            scaler.step(self.policy.optimizer)
+            scaler.update()
+        else:
+            self.policy.optimizer.step()
+        # CooLMAN: soft update of the target critic, counted in gradient steps
+        self._n_gradient_steps += 1
+        if self._n_gradient_steps % self.target_update_interval == 0:
+            self.policy.update_target_critic(self.tau)
+
+    def _store_online_values(self) -> None:
+        """
+        The online critic's values of every buffered sample, as at collection time (the critic has not changed since),
+        for ``clip_range_vf``: computed once per update, in slot order of whole groups, without gradients.
+        """
+        buffer = self.rollout_buffer
+        observations = buffer.observations
+        n_steps, n_slots = buffer.buffer_size, buffer.n_envs
+        online_values = np.zeros((n_steps, n_slots), dtype=np.float32)
+        # a few steps at a time: rows (steps, n_slots) are whole groups in slot order
+        steps_per_chunk = max(1, self.batch_size // n_slots)
+        with th.no_grad():
+            for start in range(0, n_steps, steps_per_chunk):
+                stop = min(n_steps, start + steps_per_chunk)
+                # (chunk, n_slots, *obs_shape) -> (chunk * n_slots, *obs_shape)
+                chunk = observations[start:stop].reshape(-1, *observations.shape[2:])
+                values = self.policy.predict_online_values(obs_as_tensor(chunk, self.device))
+                # (chunk * n_slots, 1) -> (chunk, n_slots)
+                online_values[start:stop] = values.cpu().numpy().reshape(stop - start, n_slots)
+        buffer.set_online_values(online_values)
+
+    def _record_critic_figures(
+        self, rollout_data: Any, attention_entropies: list[float], online_values: Optional[th.Tensor] = None
+    ) -> None:
         """
         Log the diffusion time of every heat channel, the attention entropy and the gap between the online and the
         target critic (mean absolute difference of their values on the last minibatch's live agents).
 
         :param rollout_data: the last minibatch of the update (``None`` if there was none)
         :param attention_entropies: the critic's attention entropy after each minibatch
+        :param online_values: the online critic's values of that minibatch, from its last forward (saves a pass)
         """
         for channel, diffusion_time in enumerate(self.policy.critic.heat_critic.diffusion_times.cpu().tolist()):
             self.logger.record(f"train/diffusion_time_{channel}", diffusion_time)
@@ -602,7 +719,9 @@ class CoolmanPPO(PPO):
             mask = rollout_data.alive_mask > 0.5
             if bool(mask.any()):
                 with th.no_grad():
-                    online = self.policy.predict_online_values(rollout_data.observations).flatten()
+                    if online_values is None:
+                        online_values = self.policy.predict_online_values(rollout_data.observations)
+                    online = online_values.flatten()
                     target = self.policy.predict_values(rollout_data.observations).flatten()
                 gap = (online - target).abs()[mask].mean().item()
                 self.logger.record("train/target_critic_gap", gap)
