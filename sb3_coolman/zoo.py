@@ -45,7 +45,7 @@ from stable_baselines3.common.base_class import BaseAlgorithm
 ALGOS: dict[str, tuple[str, str]] = {
     "coolman_ppo": ("sb3_coolman.coolman", "CoolmanPPO"),
     "ppo": ("stable_baselines3", "PPO"),
-    "dqn": ("stable_baselines3", "DQN"),
+    "dqn": ("sb3_coolman.baselines", "BattleDQN"),  # SB3's DQN, exploration counted in battles
     "dgn": ("sb3_coolman.baselines", "DGN"),
 }
 
@@ -172,7 +172,9 @@ def check_saved_model_path(path: Union[str, Path]) -> Path:
 #: files hold Table 3's values as written. ``battle-14v14`` is Table 1's second training setting (21 x 21 map).
 ENV_IDS: dict[str, dict[str, Any]] = {
     "battle-8v8": dict(n_agents=8, n_opponents=8, map_size=12, max_cycles=500, opponent="dqn"),
-    "battle-8v8-paper": dict(n_agents=8, n_opponents=8, map_size=12, max_cycles=500, opponent="dqn"),
+    # Table 2 as written: it lists no attack_opponent_reward (MAgent's battle pays 0.2 per hit; battle-8v8 keeps it)
+    "battle-8v8-paper": dict(n_agents=8, n_opponents=8, map_size=12, max_cycles=500, opponent="dqn",
+                             attack_opponent_reward=0.0),
     "battle-14v14": dict(n_agents=14, n_opponents=14, map_size=21, max_cycles=500, opponent="dqn"),
 }
 

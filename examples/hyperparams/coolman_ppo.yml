@@ -29,18 +29,25 @@ battle-8v8:
   policy_kwargs: "dict(k_neighbors=2, n_channels=3, position_channels=(7, 8))"
 
 battle-8v8-paper:
-  # Table 3 as written. What the paper does not give is SB3's default or marked "ours".
-  n_envs: 4
+  # Table 3 as written; every line the paper does not give is marked "ours" (or SB3's default, named).
+  # The env id itself is Table 2 as written: attack_opponent_reward 0 (sb3_coolman/zoo.py, ENV_IDS).
+  n_envs: 4                       # ours (the paper does not say how many battles run at once)
   n_timesteps: !!float 16e6       # the paper's 4000 episodes x 500 steps x 8 agents
-  policy: CnnPolicy
+  policy: CnnPolicy               # Table 3: 3 CNN layers, encoder units (512, 128)
   n_steps: 500                    # ours: one whole battle per copy and rollout (the paper gives no rollout length)
   batch_size: 128                 # Table 3
+  n_epochs: 10                    # SB3's default (the paper gives no number of epochs)
   gamma: 0.96                     # Table 3
+  gae_lambda: 0.95                # SB3's default (eq. 21 has lambda, the paper gives no value)
   learning_rate: !!float 0.9e-5   # Table 3: Adam, lr 0.9e-5
   clip_range: 0.6                 # Table 3's "epsilon 0.6", read as PPO's clip range
+  ent_coef: 0.0                   # SB3's default (the paper has no entropy term)
+  vf_coef: 0.5                    # SB3's default (eq. 19 weights the critic loss by nothing; ours)
+  max_grad_norm: 0.5              # SB3's default (the paper does not clip)
   tau: 0.01                       # Table 3's beta
-  # Table 2: K = 2; Table 3: 3 communication channels
-  policy_kwargs: "dict(k_neighbors=2, n_channels=3, position_channels=(7, 8))"
+  # Table 2: K = 2; Table 3: 3 communication channels; eq. 9 divides the attention logits by d, "the dimension of
+  # hidden state" = the encoder's 128 (attention_temperature 128; our default is sqrt(attention_dim), see DEVIATIONS)
+  policy_kwargs: "dict(k_neighbors=2, n_channels=3, position_channels=(7, 8), critic_kwargs=dict(attention_temperature=128.0))"
 
 battle-14v14:
   # Table 1's second training setting: 14 v 14 on a 21 x 21 map, trained with K = 4.

@@ -16,13 +16,14 @@ battle-8v8:
   learning_rate: !!float 3e-5     # reference (battle)
   gamma: 0.96                     # reference (and Table 3)
   tau: 0.01                       # reference (and Table 3's beta)
-  train_freq: 3                   # reference: train every third step
-  gradient_steps: 1
+  train_freq: 3                   # reference: train every third step ...
+  gradient_steps: -1              # ... one 128-batch update per joint transition stored since (one per copy)
+  store_freq: 3                   # reference: store every third step
   n_neighbors: 3                  # reference battle: each agent attends to its 3 nearest teammates
   regularization_coef: 0.03       # the temporal relation regularisation (the reference's battle script omits it)
-  exploration_fraction: 0.1
-  exploration_initial_eps: 0.6    # reference: epsilon from 0.6 ...
-  exploration_final_eps: 0.01     # ... down to 0.01
+  exploration_decay: 0.996        # reference: epsilon x 0.996 at the end of every battle ...
+  exploration_initial_eps: 0.6    # ... from 0.6 ...
+  exploration_final_eps: 0.01     # ... floored at 0.01
 
 battle-8v8-paper:
   # Table 3 as written (the CooLMAN paper trains every model with it): Adam lr 0.9e-5, batch 128, gamma 0.96,
@@ -37,9 +38,10 @@ battle-8v8-paper:
   gamma: 0.96
   tau: 0.01
   train_freq: 3
-  gradient_steps: 1
+  gradient_steps: -1
+  store_freq: 3
   n_neighbors: 3
-  exploration_fraction: 0.1
+  exploration_decay: 0.996
   exploration_initial_eps: 0.6
   exploration_final_eps: 0.01
 
@@ -54,9 +56,10 @@ battle-14v14:
   gamma: 0.96
   tau: 0.01
   train_freq: 3
-  gradient_steps: 1
+  gradient_steps: -1
+  store_freq: 3
   n_neighbors: 3
   regularization_coef: 0.03
-  exploration_fraction: 0.1
+  exploration_decay: 0.996
   exploration_initial_eps: 0.6
   exploration_final_eps: 0.01

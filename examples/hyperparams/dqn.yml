@@ -1,4 +1,5 @@
-# SB3's DQN with parameter sharing over the learner team (the paper's DQN row), in RL Baselines3 Zoo's format.
+# BattleDQN (SB3's DQN with its exploration counted in battles, sb3_coolman.baselines) with parameter sharing over the
+# learner team (the paper's DQN row), in RL Baselines3 Zoo's format.
 # Units: n_timesteps, buffer_size, learning_starts and target_update_interval count learner agent-steps (samples;
 # SB3's DQN divides target_update_interval by the number of slots itself); train_freq counts env.step calls, each of
 # which is n_envs * n_agents samples. The MlpPolicy with the project's GridCNN encodes the 13 x 13 views.
@@ -16,11 +17,11 @@ battle-8v8:
   gamma: 0.96                     # the same discount as every model of the comparison (Table 3)
   learning_rate: !!float 1e-4
   target_update_interval: 10000   # hard target update every 10k samples
-  exploration_fraction: 0.2
+  exploration_battles: 100        # linear 1.0 -> 0.05 over 100 battles (400k agent-steps), whatever n_timesteps is
   exploration_initial_eps: 1.0
   exploration_final_eps: 0.05
   max_grad_norm: 10
-  policy_kwargs: "dict(features_extractor_class=GridCNN)"
+  policy_kwargs: "dict(features_extractor_class=GridCNN, features_extractor_kwargs=dict(precision='auto'))"
 
 battle-8v8-paper:
   # Table 3 as written, read for DQN: its epsilon 0.6 is the initial exploration rate (DGN's reference code starts
@@ -37,10 +38,10 @@ battle-8v8-paper:
   learning_rate: !!float 0.9e-5
   tau: 0.01
   target_update_interval: 32      # with tau = 0.01: a soft update at every env call (32 samples)
-  exploration_fraction: 0.5
+  exploration_decay: 0.996        # DGN's reference schedule, per battle: 0.6 x 0.996^battle, floored at 0.01
   exploration_initial_eps: 0.6
   exploration_final_eps: 0.01
-  policy_kwargs: "dict(features_extractor_class=GridCNN)"
+  policy_kwargs: "dict(features_extractor_class=GridCNN, features_extractor_kwargs=dict(precision='auto'))"
 
 battle-14v14:
   n_envs: 2                       # 28 slots
@@ -54,8 +55,8 @@ battle-14v14:
   gamma: 0.96
   learning_rate: !!float 1e-4
   target_update_interval: 10000
-  exploration_fraction: 0.2
+  exploration_battles: 100        # linear 1.0 -> 0.05 over 100 battles (400k agent-steps), whatever n_timesteps is
   exploration_initial_eps: 1.0
   exploration_final_eps: 0.05
   max_grad_norm: 10
-  policy_kwargs: "dict(features_extractor_class=GridCNN)"
+  policy_kwargs: "dict(features_extractor_class=GridCNN, features_extractor_kwargs=dict(precision='auto'))"

@@ -19,7 +19,7 @@ battle-8v8:
   ent_coef: 0.01
   vf_coef: 0.5
   max_grad_norm: 0.5
-  policy_kwargs: "dict(features_extractor_class=GridCNN, share_features_extractor=False)"
+  policy_kwargs: "dict(features_extractor_class=GridCNN, features_extractor_kwargs=dict(precision='auto'), share_features_extractor=False)"
 
 battle-8v8-paper:
   # The paper trains every model with Table 3's settings.
@@ -31,7 +31,7 @@ battle-8v8-paper:
   gamma: 0.96
   learning_rate: !!float 0.9e-5
   clip_range: 0.6
-  policy_kwargs: "dict(features_extractor_class=GridCNN, share_features_extractor=False)"
+  policy_kwargs: "dict(features_extractor_class=GridCNN, features_extractor_kwargs=dict(precision='auto'), share_features_extractor=False)"
 
 battle-14v14:
   n_envs: 2
@@ -47,4 +47,4 @@ battle-14v14:
   ent_coef: 0.01
   vf_coef: 0.5
   max_grad_norm: 0.5
-  policy_kwargs: "dict(features_extractor_class=GridCNN, share_features_extractor=False)"
+  policy_kwargs: "dict(features_extractor_class=GridCNN, features_extractor_kwargs=dict(precision='auto'), share_features_extractor=False)"

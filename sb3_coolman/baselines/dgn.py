@@ -20,6 +20,8 @@ from stable_baselines3.common.vec_env import VecEnv
 
 from sb3_coolman.baselines.dgn_buffers import GroupReplayBuffer, GroupReplayBufferSamples
 from sb3_coolman.baselines.dgn_policies import CnnPolicy, DGNPolicy, MlpPolicy
+from sb3_coolman.baselines.exploration import battle_epsilon, check_schedule, finished_battles
+from sb3_coolman.common.precision import PRECISIONS, resolve_precision
 
 SelfDGN = TypeVar("SelfDGN", bound="DGN")
 
@@ -76,17 +78,23 @@ class DGN(OffPolicyAlgorithm):
     - Encoder: the ``CnnPolicy`` uses the project's ``GridCNN`` (the CooLMAN paper's Table 3 encoder, shared with
       every baseline) on the (13, 13, 9) observation; the reference's battle encoder (an MLP 512 -> 128 on an 11 x 11
       crop of two channels plus the position) is the ``MlpPolicy`` (on the whole flattened observation).
-    - Every step is stored (the reference stores and trains every third step); training every third step is kept
-      (``train_freq=3``).
-    - Exploration: SB3's linear epsilon schedule from the reference's 0.6 to its floor 0.01, applied to each agent
-      independently as in the reference (which multiplies epsilon by 0.996 per episode).
-    - The relation regularisation's target is, by default, the target network's attention at t + 1
-      (``relation_target="target"``, the project's specification); the reference code (``routers_regularization.py``)
-      takes it from the online network's prediction made before the update (a constant), available as
-      ``relation_target="online"``. The KL's direction is the reference's (Keras ``kullback_leibler_divergence``
-      with the attention at t + 1 as ``y_true``). It is one loss with weight
-      ``regularization_coef`` (default 0.03) instead of the reference's second Adam optimizer whose learning rate
-      is 0.03 of the Q-loss's (3e-6 vs 1e-4). The reference's battle script does not use the regulariser at all.
+    - Replay ratio, as the reference: every third step of each battle copy is stored (``store_freq=3``) and every
+      third step one 128-batch gradient step is taken per joint transition stored since the last one
+      (``train_freq=3``, ``gradient_steps=-1``): one update per stored joint transition, whatever ``n_envs`` is.
+    - Exploration, as the reference: epsilon starts at 0.6 and is multiplied by 0.996 at the end of every battle
+      (``exploration_decay``, counted over all env copies), floored at 0.01, applied to each agent independently,
+      from the first step on (epsilon-greedy also before ``learning_starts``; the reference plays 200 episodes
+      epsilon-greedily before it trains). ``exploration_decay=None`` gives SB3's linear schedule over
+      ``exploration_fraction`` of the budget instead.
+    - The relation regularisation's target: by default the target network's attention at t + 1
+      (``relation_target="target"``, as the PyTorch re-implementation pytorch_DGN does; it reuses the target pass of
+      the TD target, so it costs no extra encoder pass); the authors' code (PKU-RL ``routers_regularization.py``)
+      takes it from the online network's prediction made before the update (a constant), ``relation_target="online"``
+      (one more forward pass per update). The KL's direction is the reference's (Keras ``kullback_leibler_divergence``
+      with the attention at t + 1 as ``y_true``). Its weight is a choice of ours: one loss with weight
+      ``regularization_coef`` (default 0.03) in one Adam, which does not reproduce the reference's second Adam
+      optimizer at 3e-6 for the KL term (Adam normalises each gradient's scale, so a coefficient is not a learning
+      rate). The reference's battle script does not use the regulariser at all (``regularization_coef=0``).
     - The KL is taken on the agent's own attention row (the reference's KL also covers the rows of its other
       subgraph members, which do not reach its Q-values), masked to agents alive at t and t + 1.
     - Dead agents (evaluation or training without respawn: all-zero observation) are never neighbours, are left out
@@ -103,11 +111,15 @@ class DGN(OffPolicyAlgorithm):
     :param tau: soft update coefficient of the target network (reference: 0.01).
     :param gamma: discount factor (reference battle: 0.96).
     :param train_freq: train every ``train_freq`` env steps (reference: 3), or ``(n, "step")``.
-    :param gradient_steps: gradient steps per training round (reference: 1).
+    :param gradient_steps: gradient steps per training round; ``-1`` (default): one per joint transition stored
+        since the last round (the reference's ratio).
+    :param store_freq: store the joint transitions of every ``store_freq``-th env step (reference: 3; 1 stores all).
     :param n_neighbors: teammates each agent attends to, nearest first (reference battle: 3).
     :param regularization_coef: weight lambda of the temporal relation regularisation (0 turns it off).
     :param relation_target: network that gives the attention at t + 1: ``"target"`` or ``"online"`` (see above).
-    :param exploration_fraction: fraction of training over which epsilon decays linearly.
+    :param exploration_decay: epsilon is multiplied by this at the end of every battle (reference: 0.996); ``None``:
+        SB3's linear decay over ``exploration_fraction`` of the budget.
+    :param exploration_fraction: fraction of training over which epsilon decays linearly (``exploration_decay=None``).
     :param exploration_initial_eps: initial epsilon (reference: 0.6).
     :param exploration_final_eps: final epsilon (reference: 0.01).
     :param max_grad_norm: gradient clipping norm.
@@ -116,6 +128,8 @@ class DGN(OffPolicyAlgorithm):
     :param stats_window_size: episodes averaged in the rollout logs.
     :param tensorboard_log: TensorBoard log folder (None: no TensorBoard).
     :param policy_kwargs: keyword arguments of the policy.
+    :param precision: the encoders' arithmetic, as CoolmanPPO's (``"auto"``: bfloat16 autocast on a CPU with AMX or
+        AVX-512 BF16 and on CUDA; ``"fp32"``; ``"bf16"``); relation layers, Q head, loss and optimizer stay float32.
     :param verbose: 0 silent, 1 info, 2 debug.
     :param seed: random seed.
     :param device: torch device.
@@ -140,10 +154,12 @@ class DGN(OffPolicyAlgorithm):
         tau: float = 0.01,
         gamma: float = 0.96,
         train_freq: Union[int, tuple[int, str]] = 3,
-        gradient_steps: int = 1,
+        gradient_steps: int = -1,
+        store_freq: int = 3,
         n_neighbors: int = 3,
         regularization_coef: float = 0.03,
         relation_target: str = "target",
+        exploration_decay: Optional[float] = 0.996,
         exploration_fraction: float = 0.1,
         exploration_initial_eps: float = 0.6,
         exploration_final_eps: float = 0.01,
@@ -153,11 +169,17 @@ class DGN(OffPolicyAlgorithm):
         stats_window_size: int = 100,
         tensorboard_log: Optional[str] = None,
         policy_kwargs: Optional[dict[str, Any]] = None,
+        precision: str = "auto",
         verbose: int = 0,
         seed: Optional[int] = None,
         device: Union[th.device, str] = "auto",
         _init_setup_model: bool = True,
     ) -> None:
+        if precision not in PRECISIONS:
+            raise ValueError(f"precision must be one of {PRECISIONS}, got {precision!r}.")
+        check_schedule(exploration_decay, None)
+        if isinstance(store_freq, bool) or not isinstance(store_freq, (int, np.integer)) or store_freq < 1:
+            raise ValueError(f"store_freq must be a positive int (store every store_freq-th step), got {store_freq!r}.")
         if relation_target not in RELATION_TARGETS:
             raise ValueError(f"relation_target must be one of {RELATION_TARGETS}, got {relation_target!r}.")
         if regularization_coef < 0:
@@ -196,11 +218,19 @@ class DGN(OffPolicyAlgorithm):
         self.n_neighbors = n_neighbors
         self.regularization_coef = regularization_coef
         self.relation_target = relation_target
+        self.store_freq = int(store_freq)
+        self.exploration_decay = exploration_decay
         self.exploration_fraction = exploration_fraction
         self.exploration_initial_eps = exploration_initial_eps
         self.exploration_final_eps = exploration_final_eps
         self.max_grad_norm = max_grad_norm
-        self.exploration_rate = 0.0
+        self.precision = precision
+        # epsilon-greedy from the first step on, as the reference
+        self.exploration_rate = exploration_initial_eps
+        # battles finished (over all copies): the clock of exploration_decay; env steps and joint transitions stored
+        self._n_battles = 0
+        self._n_env_steps = 0
+        self._stored_since_train = 0
         self.n_agents = n_agents
         # The adjacency the last actions were chosen with, stored with their transition.
         self._last_neighbors: Optional[np.ndarray] = None
@@ -251,6 +281,8 @@ class DGN(OffPolicyAlgorithm):
         self.exploration_schedule = LinearSchedule(
             self.exploration_initial_eps, self.exploration_final_eps, self.exploration_fraction
         )
+        # CooLMAN: the encoders' autocast (a run-time setting: the weights stay float32)
+        self.policy.set_precision(resolve_precision(self.precision, self.device))
 
     def set_env(self, env: GymEnv, force_reset: bool = True) -> None:
         """
@@ -274,8 +306,20 @@ class DGN(OffPolicyAlgorithm):
 
     def _on_step(self) -> None:
         """Update the exploration rate (the target network is soft-updated after each gradient step instead)."""
-        self.exploration_rate = self.exploration_schedule(self._current_progress_remaining)
+        if self.exploration_decay is not None:
+            self.exploration_rate = battle_epsilon(
+                self._n_battles, self.exploration_initial_eps, self.exploration_final_eps, decay=self.exploration_decay
+            )
+        else:
+            self.exploration_rate = self.exploration_schedule(self._current_progress_remaining)
         self.logger.record("rollout/exploration_rate", self.exploration_rate)
+        self.logger.record("rollout/battles", self._n_battles)
+
+    def _update_info_buffer(self, infos: list[dict[str, Any]], dones: Optional[np.ndarray] = None) -> None:
+        # CooLMAN: count finished battles (not slot episodes, not a unit's death) for the exploration schedule
+        super()._update_info_buffer(infos, dones)
+        if dones is not None:
+            self._n_battles += finished_battles(dones, infos, self.n_agents)
 
     def _explore(self, actions: np.ndarray, epsilon: float) -> np.ndarray:
         """
@@ -297,11 +341,9 @@ class DGN(OffPolicyAlgorithm):
         assert self._last_obs is not None, "self._last_obs was not set"
         groups = self._group(self._last_obs)
         neighbors = self.policy.compute_neighbors(groups)
-        if self.num_timesteps < learning_starts:
-            actions = np.random.randint(int(self.action_space.n), size=groups.shape[:2])
-        else:
-            greedy = self.policy.q_values(groups, neighbors).argmax(dim=-1).cpu().numpy()
-            actions = self._explore(greedy, self.exploration_rate)
+        # CooLMAN: epsilon-greedy from the first step on (the reference has no uniformly random warm-up)
+        greedy = self.policy.q_values(groups, neighbors).argmax(dim=-1).cpu().numpy()
+        actions = self._explore(greedy, self.exploration_rate)
         self._last_neighbors = neighbors
         # (n_groups, n_agents) -> (n_envs,)
         flat_actions = actions.reshape(-1)
@@ -318,6 +360,14 @@ class DGN(OffPolicyAlgorithm):
     ) -> None:
         # Copied from OffPolicyAlgorithm._store_transition (SB3 2.x).
         # CooLMAN: no VecNormalize branch (refused in _setup_model) and no Dict branch (Box observations only).
+        # CooLMAN: only every store_freq-th step is stored, as the reference
+        self._n_env_steps += 1
+        if (self._n_env_steps - 1) % self.store_freq != 0:
+            self._last_obs = new_obs
+            return
+        if self.num_timesteps > self.learning_starts:
+            # joint transitions the next training round owes one gradient step each (gradient_steps=-1)
+            self._stored_since_train += self.env.num_envs // self.n_agents
         self._last_original_obs, new_obs_, reward_ = self._last_obs, new_obs, reward
         next_obs = deepcopy(new_obs_)
         for i, done in enumerate(dones):
@@ -335,13 +385,23 @@ class DGN(OffPolicyAlgorithm):
         self._last_obs = new_obs
 
     def train(self, gradient_steps: int, batch_size: int = 128) -> None:
+        """
+        :param gradient_steps: gradient steps to take (with ``gradient_steps=-1``: replaced by the number of joint
+            transitions stored since the last round, the reference's one update per stored transition).
+        :param batch_size: joint transitions per gradient step.
+        """
+        if self.gradient_steps < 0:
+            gradient_steps = self._stored_since_train
+        self._stored_since_train = 0
+        if gradient_steps <= 0:
+            return
         self.policy.set_training_mode(True)
         self._update_learning_rate(self.policy.optimizer)
         td_losses, kl_losses, losses = [], [], []
         for _ in range(gradient_steps):
             replay_data = self.replay_buffer.sample(batch_size)
             loss, td_loss, kl_loss = self._loss(replay_data)
-            self.policy.optimizer.zero_grad()
+            self.policy.optimizer.zero_grad(set_to_none=True)
             loss.backward()
             th.nn.utils.clip_grad_norm_(self.policy.q_net.parameters(), self.max_grad_norm)
             self.policy.optimizer.step()

@@ -26,6 +26,7 @@ from stable_baselines3.common.type_aliases import Schedule
 from torch import nn
 
 from sb3_coolman.common.buffers import alive_slots
+from sb3_coolman.common.precision import autocast, with_fast_adam
 from sb3_coolman.common.torch_layers import GridCNN
 
 PositionsFn = Callable[[np.ndarray], np.ndarray]
@@ -290,6 +291,8 @@ class DGNQNetwork(BasePolicy):
         in_dims = [encoding_dim] + [relation_dim] * (n_relation_layers - 1)
         self.relations = nn.ModuleList(RelationLayer(in_dim, n_heads, head_dim, relation_dim) for in_dim in in_dims)
         self.q_head = nn.Linear(encoding_dim + n_relation_layers * relation_dim, int(action_space.n))
+        #: autocast dtype of the encoder (None: float32); a run-time setting, not a parameter
+        self.encoder_dtype: Optional[th.dtype] = None
 
     def forward(self, observations: th.Tensor, neighbors: th.Tensor) -> DGNOutput:  # type: ignore[override]
         """
@@ -300,7 +303,10 @@ class DGNQNetwork(BasePolicy):
         n_groups, n_agents = observations.shape[:2]
         # (n_groups, n_agents, *obs_shape) -> (n_groups * n_agents, *obs_shape): the encoder is per agent
         flat_obs = observations.reshape(n_groups * n_agents, *observations.shape[2:])
-        encoding = self.encoder(self.extract_features(flat_obs, self.features_extractor))
+        # CooLMAN: the per-agent encoder under the run's autocast; relation layers and the Q head stay float32
+        with autocast(flat_obs.device, self.encoder_dtype):
+            encoding = self.encoder(self.extract_features(flat_obs, self.features_extractor))
+        encoding = encoding.float()
         # (n_groups * n_agents, encoding_dim) -> (n_groups, n_agents, encoding_dim)
         encoding = encoding.view(n_groups, n_agents, -1)
         hidden = encoding
@@ -426,9 +432,20 @@ class DGNPolicy(BasePolicy):
         self.q_net_target = self.make_q_net()
         self.q_net_target.load_state_dict(self.q_net.state_dict())
         self.q_net_target.set_training_mode(False)
+        # fused (or multi-tensor) Adam unless the user chose otherwise; not saved into optimizer_kwargs
+        optimizer_kwargs = with_fast_adam(self.optimizer_class, self.optimizer_kwargs, "cpu")
         self.optimizer = self.optimizer_class(  # type: ignore[call-arg]
-            self.q_net.parameters(), lr=lr_schedule(1), **self.optimizer_kwargs
+            self.q_net.parameters(), lr=lr_schedule(1), **optimizer_kwargs
         )
+
+    def set_precision(self, dtype: Optional[th.dtype]) -> None:
+        """
+        Run the encoders of the Q-network and its target under autocast to ``dtype`` (``None``: float32).
+
+        :param dtype: ``None``, ``th.bfloat16`` or ``th.float16``.
+        """
+        self.q_net.encoder_dtype = dtype
+        self.q_net_target.encoder_dtype = dtype
 
     def make_q_net(self) -> DGNQNetwork:
         """

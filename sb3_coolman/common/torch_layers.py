@@ -7,6 +7,8 @@ import torch as th
 from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
 from torch import nn
 
+from sb3_coolman.common.precision import PRECISIONS, autocast, resolve_precision
+
 
 class GridCNN(BaseFeaturesExtractor):
     """
@@ -28,6 +30,11 @@ class GridCNN(BaseFeaturesExtractor):
     :param hidden_dim: size of the dense layer between the convolutions and the output (Table 3: 512).
     :param channels_last: whether observations are (H, W, C) as MAgent gives them. ``None`` guesses from the
         space: the smallest axis is the channel axis.
+    :param precision: autocast of the encoder itself (see :mod:`sb3_coolman.common.precision`): ``"fp32"``
+        (default: none; CoolmanPPO and DGN set their encoders' autocast with their own ``precision`` argument),
+        ``"auto"`` or ``"bf16"``. This is how SB3's PPO and DQN (and the frozen DQN opponent) get the fast path:
+        ``policy_kwargs=dict(features_extractor_class=GridCNN, features_extractor_kwargs=dict(precision="auto"))``.
+        The output is float32 either way.
     """
 
     def __init__(
@@ -37,6 +44,7 @@ class GridCNN(BaseFeaturesExtractor):
         conv_channels: Sequence[int] = (32, 32, 32),
         hidden_dim: int = 512,
         channels_last: bool = None,
+        precision: str = "fp32",
     ) -> None:
         if not isinstance(observation_space, gym.spaces.Box) or len(observation_space.shape) != 3:
             raise ValueError(
@@ -44,6 +52,9 @@ class GridCNN(BaseFeaturesExtractor):
                 "For flat observations use the MlpPolicy (or features_extractor_class=FlattenExtractor)."
             )
         super().__init__(observation_space, features_dim)
+        if precision not in PRECISIONS:
+            raise ValueError(f"precision must be one of {PRECISIONS}, got {precision!r}.")
+        self.precision = precision
         shape = observation_space.shape
         if channels_last is None:
             channels_last = shape[-1] <= min(shape[0], shape[1])
@@ -74,4 +85,9 @@ class GridCNN(BaseFeaturesExtractor):
         if self.channels_last:
             # (batch, H, W, C) -> (batch, C, H, W) for Conv2d
             observations = observations.permute(0, 3, 1, 2)
-        return self.linear(self.cnn(observations))
+        if self.precision == "fp32":
+            return self.linear(self.cnn(observations))
+        # resolved at every call: the device is known only once the module has been moved
+        with autocast(observations.device, resolve_precision(self.precision, observations.device)):
+            features = self.linear(self.cnn(observations))
+        return features.float()
