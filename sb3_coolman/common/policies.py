@@ -25,7 +25,7 @@ from stable_baselines3.common.utils import polyak_update
 from torch import nn
 
 from sb3_coolman.common.critic import HeatDiffusedCritic
-from sb3_coolman.common.precision import encode, with_fast_adam
+from sb3_coolman.common.precision import encode, float32_region, inference_autocast, with_fast_adam
 from sb3_coolman.common.torch_layers import GridCNN
 
 
@@ -94,15 +94,17 @@ class GroupCritic(nn.Module):
         n_groups = n_rows // self.n_agents
         if features is None:
             features = encode(self.features_extractor, observations, self.encoder_dtype)
-        latent = self.latent_net(features)
-        # (n_groups * n_agents, F) -> (n_groups, n_agents, F): rows g * n_agents + a are the agents of group g
-        embeddings = latent.view(n_groups, self.n_agents, latent.shape[-1])
-        # (n_groups * n_agents,) -> (n_groups, n_agents)
-        mask = alive.view(n_groups, self.n_agents)
-        if positions is not None:
-            # (n_groups * n_agents, 2) -> (n_groups, n_agents, 2)
-            positions = positions.view(n_groups, self.n_agents, 2)
-        values = self.heat_critic(embeddings, mask, positions)
+        # the heat kernel and the value head stay float32 even inside a rollout's autocast region
+        with float32_region(features.device):
+            latent = self.latent_net(features)
+            # (n_groups * n_agents, F) -> (n_groups, n_agents, F): rows g * n_agents + a are the agents of group g
+            embeddings = latent.view(n_groups, self.n_agents, latent.shape[-1])
+            # (n_groups * n_agents,) -> (n_groups, n_agents)
+            mask = alive.view(n_groups, self.n_agents)
+            if positions is not None:
+                # (n_groups * n_agents, 2) -> (n_groups, n_agents, 2)
+                positions = positions.view(n_groups, self.n_agents, 2)
+            values = self.heat_critic(embeddings, mask, positions)
         # (n_groups, n_agents) -> (n_groups * n_agents,): back to slot order
         return values.reshape(n_rows)
 
@@ -355,6 +357,13 @@ class CoolmanActorCriticPolicy(ActorCriticPolicy):
         self.critic.encoder_dtype = dtype
         self.target_critic.encoder_dtype = dtype
 
+    def rollout_autocast(self):
+        """
+        One autocast region for a whole rollout (no weight changes inside it), so that the encoders' weights are cast
+        once per rollout, not at every step; a context that does nothing in float32.
+        """
+        return inference_autocast(self.device, self.encoder_dtype)
+
     @property
     def k_neighbors(self) -> int:
         """Neighbourhood size K of eq. 23, the same in the critic and the target critic."""
@@ -482,10 +491,13 @@ class CoolmanActorCriticPolicy(ActorCriticPolicy):
         """
         self._check_group_rows(obs)
         preprocessed_obs = preprocess_obs(obs, self.observation_space, normalize_images=self.normalize_images)
-        latent_pi = self.mlp_extractor.forward_actor(encode(self.pi_features_extractor, preprocessed_obs, self.encoder_dtype))
-        distribution = self._get_action_dist_from_latent(latent_pi)
-        actions = distribution.get_actions(deterministic=deterministic)
-        log_prob = distribution.log_prob(actions)
+        pi_features = encode(self.pi_features_extractor, preprocessed_obs, self.encoder_dtype)
+        # CooLMAN: the actor's head and distribution stay float32 inside a rollout's autocast region
+        with float32_region(pi_features.device):
+            latent_pi = self.mlp_extractor.forward_actor(pi_features)
+            distribution = self._get_action_dist_from_latent(latent_pi)
+            actions = distribution.get_actions(deterministic=deterministic)
+            log_prob = distribution.log_prob(actions)
         actions = actions.reshape((-1, *self.action_space.shape))  # type: ignore[misc]
         # CooLMAN: values for GAE come from the target critic
         values = self._critic_values(self.target_critic, obs, preprocessed_obs)

@@ -69,16 +69,18 @@ class GridCNN(BaseFeaturesExtractor):
         layers: list[nn.Module] = []
         in_channels = n_input_channels
         for out_channels in conv_channels:
-            layers += [nn.Conv2d(in_channels, out_channels, kernel_size=3), nn.ReLU()]
+            # in place: a convolution's backward needs its input and weight, not its output, so the ReLU may overwrite
+            # it (one allocation less per layer)
+            layers += [nn.Conv2d(in_channels, out_channels, kernel_size=3), nn.ReLU(inplace=True)]
             in_channels = out_channels
         layers.append(nn.Flatten())
         self.cnn = nn.Sequential(*layers)
         n_flatten = in_channels * (height - 2 * n_conv) * (width - 2 * n_conv)
         self.linear = nn.Sequential(
             nn.Linear(n_flatten, hidden_dim),
-            nn.ReLU(),
+            nn.ReLU(inplace=True),
             nn.Linear(hidden_dim, features_dim),
-            nn.ReLU(),
+            nn.ReLU(inplace=True),
         )
 
     def forward(self, observations: th.Tensor) -> th.Tensor:

@@ -419,7 +419,38 @@ class CoolmanPPO(PPO):
             self.policy.reset_noise(env.num_envs)
 
         callback.on_rollout_start()
+        # CooLMAN: one autocast region over the rollout (no weight update inside): the encoders' weights are cast once
+        with self.policy.rollout_autocast():
+            continue_rollout = self._collect_steps(env, callback, rollout_buffer, n_rollout_steps)
+        if not continue_rollout:
+            return False
 
+        with th.no_grad():
+            # Compute value for the last timestep
+            values = self.policy.predict_values(obs_as_tensor(self._last_obs, self.device))  # type: ignore[arg-type]
+
+        # CooLMAN: a slot whose next observation is all zeros has died: its GAE ends there
+        rollout_buffer.compute_returns_and_advantage(
+            last_values=values, dones=self._last_episode_starts, last_alive=alive_slots(self._last_obs)
+        )
+
+        callback.update_locals(locals())
+
+        callback.on_rollout_end()
+
+        return True
+
+    def _collect_steps(self, env: VecEnv, callback: BaseCallback, rollout_buffer: RolloutBuffer, n_rollout_steps: int) -> bool:
+        """
+        The step loop of SB3's ``collect_rollouts``: act, step the env, bootstrap truncations on whole groups, store.
+
+        :param env: the training environment
+        :param callback: callback called at every step
+        :param rollout_buffer: buffer to fill
+        :param n_rollout_steps: number of steps to collect per slot
+        :return: False if the callback stopped the rollout
+        """
+        n_steps = 0
         while n_steps < n_rollout_steps:
             if self.use_sde and self.sde_sample_freq > 0 and n_steps % self.sde_sample_freq == 0:
                 # Sample a new noise matrix
@@ -462,18 +493,6 @@ class CoolmanPPO(PPO):
             )
             self._last_obs = new_obs  # type: ignore[assignment]
             self._last_episode_starts = dones
-
-        with th.no_grad():
-            # Compute value for the last timestep
-            values = self.policy.predict_values(obs_as_tensor(new_obs, self.device))  # type: ignore[arg-type]
-
-        # CooLMAN: a slot whose next observation is all zeros has died: its GAE ends there
-        rollout_buffer.compute_returns_and_advantage(last_values=values, dones=dones, last_alive=alive_slots(new_obs))
-
-        callback.update_locals(locals())
-
-        callback.on_rollout_end()
-
         return True
 
     def train(self) -> None:

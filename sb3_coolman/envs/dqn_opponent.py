@@ -27,6 +27,7 @@ from gymnasium import spaces
 from stable_baselines3.common.torch_layers import create_mlp
 from torch import nn
 
+from sb3_coolman.common.precision import float32_region
 from sb3_coolman.common.torch_layers import GridCNN
 from sb3_coolman.envs.battle import POSITION_CHANNELS
 from sb3_coolman.envs.opponents import ATTACK_ACTION_BASE, ATTACK_OFFSETS, MOVE_OFFSETS, Opponent, OpponentInputs
@@ -233,7 +234,9 @@ class DQNOpponent(Opponent):
         :param observations: observations, in the frame the network sees (already mirrored if need be).
         :return: the Q-values.
         """
-        with th.no_grad():
+        # float32 always, also inside a learner's rollout autocast: the frozen team's greedy actions must not depend
+        # on the learner's precision or the machine
+        with th.no_grad(), float32_region(self.device):
             tensor = th.as_tensor(np.ascontiguousarray(observations, dtype=np.float32), device=self.device)
             return self.q_network(tensor).cpu().numpy()
 
