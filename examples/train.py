@@ -5,11 +5,20 @@ Train an agent on the battle, RL Zoo-style.
     python examples/train.py --algo ppo --env battle-8v8 -n 200000 --seed 1 --eval-freq 20000 --save-freq 50000
     python examples/train.py --algo coolman_ppo --env battle-8v8 --hyperparams learning_rate:1e-4 \\
         policy_kwargs:"dict(k_neighbors=3)" --env-kwargs opponent:scripted
-    python examples/train.py --algo coolman_ppo --env battle-8v8 -i logs/coolman_ppo/battle-8v8_1/battle-8v8.zip -n 100000
+    python examples/train.py --resume logs/coolman_ppo/battle-8v8_1              # continue a killed run
+    python examples/train.py --resume logs/coolman_ppo/battle-8v8_1 -n 4000000   # or extend it to 4M agent-steps
 
 Hyperparameters come from ``examples/hyperparams/<algo>.yml`` (keyed by env id) or from ``-conf FILE``; every
 frequency (``-n``, ``--eval-freq``, ``--save-freq``) counts learner agent-steps (samples), and ``--eval-episodes``
 counts battles. The run goes to ``<log folder>/<algo>/<env>_<run>/`` (see :mod:`sb3_coolman.zoo`).
+
+Interrupting and resuming: SIGINT (Ctrl-C) and SIGTERM (``timeout``, a batch scheduler, ``docker stop``) stop the run
+at the next environment step (after the gradient update in progress), save a checkpoint and the model, and exit with
+130 and 143. ``--resume RUN_FOLDER`` continues the run in its own folder from its latest readable model, with its
+settings (``args.yml``, ``config.yml``; options given again on the command line win): ``monitor.csv``,
+``evaluations.npz`` and TensorBoard continue with the step count, rows logged after that model (a ``kill -9``) are cut,
+and ``-n`` is the run's total. ``-i MODEL`` with a model of a run folder does the same (MODEL must be the run's latest);
+``-i`` with any other zip starts a new run from it, ``-n`` agent-steps more (RL Zoo's meaning).
 """
 
 import argparse
@@ -20,6 +29,7 @@ from pathlib import Path
 from typing import Any, Optional
 
 import numpy as np
+import yaml
 
 from sb3_coolman import zoo
 
@@ -28,9 +38,10 @@ HYPERPARAMS_DIR = Path(__file__).resolve().parent / "hyperparams"
 
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--algo", required=True, help=f"algorithm, one of {sorted(zoo.ALGOS)}")
+    parser.add_argument("--algo", default=None, help=f"algorithm, one of {sorted(zoo.ALGOS)} (required unless --resume)")
     parser.add_argument("--env", default="battle-8v8", help=f"env id, one of {sorted(zoo.ENV_IDS)} (default: battle-8v8)")
-    parser.add_argument("-n", "--n-timesteps", type=int, default=-1, help="learner agent-steps to train (default: the file's)")
+    parser.add_argument("-n", "--n-timesteps", type=int, default=None,
+                        help="learner agent-steps to train (default: the file's); with --resume, the run's total")
     parser.add_argument("--seed", type=int, default=-1, help="random seed (default: drawn at random, and recorded)")
     parser.add_argument("-f", "--log-folder", default=str(zoo.default_log_folder()), help="root log folder (default: logs)")
     parser.add_argument("--eval-freq", type=int, default=25_000, help="evaluate every N agent-steps (<= 0: never)")
@@ -38,6 +49,9 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--eval-stochastic", action="store_true", help="sample actions during evaluation")
     parser.add_argument("--eval-respawn", action="store_true", help="evaluate with respawn (default: no respawn)")
     parser.add_argument("--save-freq", type=int, default=100_000, help="checkpoint every N agent-steps (<= 0: never)")
+    parser.add_argument("--keep-checkpoints", type=int, default=zoo.DEFAULT_KEEP_CHECKPOINTS,
+                        help="keep the N latest checkpoints (<= 0: all; best and final models are always kept; "
+                             f"default: {zoo.DEFAULT_KEEP_CHECKPOINTS})")
     parser.add_argument("--save-replay-buffer", action="store_true", help="also save the replay buffer (off-policy)")
     parser.add_argument("-tb", "--tensorboard-log", default="", help="TensorBoard log folder (default: none)")
     parser.add_argument("-conf", "--conf-file", default=None, help="hyperparameter file (YAML keyed by env id, or a module)")
@@ -49,15 +63,20 @@ def build_parser() -> argparse.ArgumentParser:
         "--env-kwargs", nargs="+", action=zoo.StoreDict, default={},
         help="override battle arguments, key:value (e.g. opponent:scripted map_size:16 max_cycles:200)",
     )
-    parser.add_argument("-i", "--trained-agent", default="", help="continue training this model zip (step count kept)")
+    parser.add_argument("-i", "--trained-agent", default="",
+                        help="continue from this model zip: in its run folder when it is the latest model of a run "
+                             "(as --resume), otherwise in a new run, -n more agent-steps")
+    parser.add_argument("--resume", default=None, metavar="RUN_FOLDER",
+                        help="continue this run in its own folder from its latest checkpoint; -n is the run's total")
     parser.add_argument("--device", default="auto", help="torch device (default: auto)")
     parser.add_argument("--num-threads", type=int, default=-1, help="PyTorch CPU threads (default: PyTorch's choice)")
     parser.add_argument("--verbose", type=int, default=1, help="0: quiet, 1: SB3's training logs")
-    parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+    parser.add_argument("--no-progress", action="store_true", help="no progress bar (it needs tqdm and rich)")
     return parser
 
 
-def make_envs(env_kwargs: dict[str, Any], n_envs: int, seed: int, log_path: Path, eval_respawn: bool):
+def make_envs(env_kwargs: dict[str, Any], n_envs: int, seed: int, log_path: Path, eval_respawn: bool,
+              start_steps: int = 0):
     """
     The training vec env (with a monitor CSV in the run folder) and the evaluation vec env (one battle copy).
 
@@ -66,13 +85,16 @@ def make_envs(env_kwargs: dict[str, Any], n_envs: int, seed: int, log_path: Path
     :param seed: the run's seed; the evaluation env gets a distant one so its battles differ from training's.
     :param log_path: the run folder (``monitor.csv`` goes there).
     :param eval_respawn: evaluate with respawn (default: without, as in the paper's test episodes).
+    :param start_steps: the run's step count at the start; a resumed run's ``monitor.csv`` is cut back to it and
+        continued (see :func:`sb3_coolman.zoo.make_run_monitor`).
     :return: ``(train_env, eval_env)``.
     """
     from stable_baselines3.common.vec_env import VecMonitor
 
     from sb3_coolman.envs import make_battle_vec_env
 
-    train_env = VecMonitor(make_battle_vec_env(n_envs=n_envs, seed=seed, monitor=False, **env_kwargs), filename=str(log_path))
+    train_env = zoo.make_run_monitor(make_battle_vec_env(n_envs=n_envs, seed=seed, monitor=False, **env_kwargs), log_path,
+                                     start_steps)
     eval_kwargs = {**env_kwargs, "respawn": eval_respawn}
     # one battle copy: SB3's evaluate_policy then hands predict() exactly one team, which is what group models (DGN)
     # need, and its per-slot episode count is the number of battles
@@ -81,13 +103,152 @@ def make_envs(env_kwargs: dict[str, Any], n_envs: int, seed: int, log_path: Path
     return train_env, eval_env
 
 
+def progress_bar_available() -> bool:
+    """:return: whether SB3's progress bar can be shown (it needs the optional packages ``tqdm`` and ``rich``)."""
+    try:
+        import rich  # noqa: F401
+        import tqdm  # noqa: F401
+    except ImportError:
+        return False
+    return True
+
+
+def resume_arguments(parser: argparse.ArgumentParser, argv: Optional[list[str]], folder: Path) -> argparse.Namespace:
+    """
+    The arguments of a resumed run: those the run was started with (its ``args.yml``; hyperparameters and battle from
+    its ``config.yml``), with the options given again on the command line winning.
+
+    :param parser: the parser of :func:`build_parser`.
+    :param argv: the command line.
+    :param folder: the run folder.
+    :return: the arguments, with ``resume`` set to the folder.
+    """
+    if not zoo.is_run_folder(folder):
+        raise FileNotFoundError(f"{folder} is not a run folder of examples/train.py (it has no args.yml and config.yml).")
+    with open(folder / "args.yml") as file:
+        try:
+            stored = yaml.safe_load(file) or {}
+        except yaml.YAMLError as error:
+            raise ValueError(f"{folder / 'args.yml'} is not valid YAML: {zoo.yaml_error_summary(error)}.") from None
+    dests = {action.dest for action in parser._actions}
+    stored = {key: value for key, value in stored.items() if key in dests}
+    # the run's entry as it was used (overrides already merged in); -n defaults to the run's total
+    stored.update(conf_file=str(folder / "config.yml"), hyperparams={}, env_kwargs={}, n_timesteps=None,
+                  trained_agent="", resume=str(folder), log_folder=str(folder.parent.parent))
+    given = parser.parse_args(argv)
+    if given.algo is not None and stored.get("algo") not in (None, given.algo):
+        parser.error(f"{folder} is a run of {stored['algo']!r}, not of {given.algo!r}")
+    if given.env != parser.get_default("env") and stored.get("env") not in (None, given.env):
+        parser.error(f"{folder} is a run on {stored['env']!r}, not on {given.env!r}")
+    return parser.parse_args(argv, namespace=argparse.Namespace(**stored))
+
+
 def main(argv: Optional[list[str]] = None) -> Path:
     """
     :param argv: command-line arguments (default: ``sys.argv[1:]``).
     :return: the run folder.
     """
     parser = build_parser()
-    return train(parser, parser.parse_args(argv))
+    args = parser.parse_args(argv)
+    if args.resume is None and args.trained_agent:
+        # a model of a run folder: continue that run in its folder (a zip elsewhere starts a new run, as in RL Zoo)
+        path = zoo.check_saved_model_path(args.trained_agent)
+        if zoo.is_run_folder(path.parent):
+            args.resume = str(path.parent)
+    if args.resume is not None:
+        args = resume_arguments(parser, sys.argv[1:] if argv is None else argv, Path(args.resume))
+    return train(parser, args)
+
+
+def resume_point(args: argparse.Namespace, folder: Path) -> Path:
+    """
+    The model a resumed run continues from: ``-i`` when given (it must be the run's latest model), else the run's
+    latest readable model.
+
+    :param args: the arguments (``env``, ``trained_agent``).
+    :param folder: the run folder.
+    :return: the model zip.
+    """
+    latest, latest_steps, damaged = zoo.latest_model_in_run(folder, args.env)
+    for path in damaged:
+        print(f"WARNING: {path} cannot be read (damaged by a kill?); passed over")
+    if not args.trained_agent:
+        return latest
+    path = zoo.check_saved_model_path(args.trained_agent)
+    if path.resolve().parent != folder.resolve():
+        raise ValueError(f"-i {path} is not a model of the run {folder} being resumed.")
+    if path.name == "best_model.zip":
+        raise ValueError(f"{path} is the best evaluation's model, not a point of the run to continue: use --resume {folder}.")
+    steps = zoo.model_steps(path)
+    if steps is not None and steps < latest_steps:
+        raise ValueError(
+            f"{path} is at {steps} agent-steps but the run's latest model {latest.name} is at {latest_steps}: --resume "
+            f"{folder} continues from the latest; to branch from {steps}, copy {path.name} out of the run folder and "
+            "pass the copy to -i (a new run)."
+        )
+    return path
+
+
+def make_callbacks(args: argparse.Namespace, log_path: Path, eval_env: Any, n_slots: int, n_agents: int,
+                   start_steps: int) -> list[Any]:
+    """
+    The run's callbacks: evaluations (``evaluations.npz`` continued on resume, ``best_model.zip``), checkpoints (the
+    ``--keep-checkpoints`` latest), and on resume the TensorBoard purge of the points after the checkpoint.
+
+    :param args: the arguments.
+    :param log_path: the run folder.
+    :param eval_env: the evaluation env.
+    :param n_slots: the training vec env's ``num_envs`` (frequencies are converted from agent-steps to env calls).
+    :param n_agents: learner agents per battle.
+    :param start_steps: the run's step count at the start.
+    :return: the callbacks.
+    """
+    callbacks = []
+    if args.eval_freq > 0:
+        callbacks.append(
+            zoo.RunEvalCallback(
+                eval_env,
+                log_path,
+                start_steps=start_steps,
+                # evaluate_policy counts episodes per slot: one battle ends the episodes of all its n_agents slots
+                n_eval_episodes=args.eval_episodes * n_agents,
+                eval_freq=zoo.agent_steps_to_calls(args.eval_freq, n_slots),
+                deterministic=not args.eval_stochastic,
+                verbose=args.verbose,
+            )
+        )
+    if args.save_freq > 0:
+        callbacks.append(
+            zoo.RunCheckpointCallback(
+                save_freq=zoo.agent_steps_to_calls(args.save_freq, n_slots),
+                save_path=log_path,
+                save_replay_buffer=args.save_replay_buffer,
+                keep=args.keep_checkpoints,
+                verbose=args.verbose,
+            )
+        )
+    if args.tensorboard_log and start_steps > 0:
+        callbacks.append(zoo.TensorBoardPurge(start_steps))
+    return callbacks
+
+
+def load_replay_buffer(model: Any, trained_agent: Path) -> None:
+    """
+    Load the replay buffer saved beside a model (off-policy algorithms; others are left alone).
+
+    :param model: the loaded model.
+    :param trained_agent: its zip: a checkpoint (its ``rl_model_replay_buffer_<steps>_steps.pkl``) or a final model
+        (``replay_buffer.pkl``).
+    """
+    if not hasattr(model, "load_replay_buffer"):
+        return
+    steps = zoo.checkpoint_steps(trained_agent)
+    path = (trained_agent.parent / "replay_buffer.pkl" if steps is None
+            else zoo.replay_buffer_checkpoint_path(trained_agent.parent, steps))
+    if path.is_file():
+        model.load_replay_buffer(path)
+    else:
+        print(f"No replay buffer beside {trained_agent.name} (train with --save-replay-buffer): continuing with an empty one")
 
 
 def train(parser: argparse.ArgumentParser, args: argparse.Namespace) -> Path:
@@ -95,17 +256,27 @@ def train(parser: argparse.ArgumentParser, args: argparse.Namespace) -> Path:
     Run one training as the parsed command line asks (``examples/quickstart.py`` calls this with its own defaults).
 
     :param parser: the parser of :func:`build_parser` (bad arguments end in ``parser.error``).
-    :param args: the parsed arguments.
+    :param args: the parsed arguments (``args.resume``: continue that run folder, see :func:`resume_arguments`).
     :return: the run folder.
+    :raises sb3_coolman.zoo.RunInterrupted: after saving, when SIGINT or SIGTERM stopped the run.
     """
+    if args.algo is None:
+        parser.error("the following argument is required: --algo (or --resume RUN_FOLDER)")
     if args.algo not in zoo.ALGOS:
         parser.error(f"unknown algorithm {args.algo!r}; choose one of {sorted(zoo.ALGOS)}")
     if args.env not in zoo.ENV_IDS:
         parser.error(f"unknown env id {args.env!r}; choose one of {sorted(zoo.ENV_IDS)}")
     if args.eval_episodes < 1:
         parser.error("--eval-episodes must be at least 1")
+    if args.n_timesteps is not None and args.n_timesteps <= 0:
+        parser.error(f"-n/--n-timesteps must be positive, got {args.n_timesteps} (leave it out for the file's budget)")
     algo_class = zoo.get_algo_class(args.algo)
-    trained_agent = zoo.check_saved_model(args.trained_agent, args.algo) if args.trained_agent else None
+    resume_folder = Path(args.resume) if getattr(args, "resume", None) else None
+    if resume_folder is not None:
+        trained_agent = zoo.check_saved_model(resume_point(args, resume_folder), args.algo)
+    else:
+        trained_agent = zoo.check_saved_model(args.trained_agent, args.algo) if args.trained_agent else None
+    start_steps = 0 if resume_folder is None else zoo.model_steps(trained_agent) or 0
 
     seed = args.seed if args.seed >= 0 else int(np.random.randint(2**31 - 1))
     raw_hyperparams, source = zoo.load_hyperparams(args.algo, args.env, HYPERPARAMS_DIR, args.conf_file)
@@ -116,90 +287,96 @@ def train(parser: argparse.ArgumentParser, args: argparse.Namespace) -> Path:
     if set_twice:
         parser.error(f"set {set_twice} with {[flags[key] for key in set_twice]}, not as hyperparameters")
     env_kwargs = {**zoo.get_env_kwargs(args.env), **settings["env_kwargs"], **args.env_kwargs}
-    n_timesteps = args.n_timesteps if args.n_timesteps > 0 else settings["n_timesteps"]
+    n_timesteps = args.n_timesteps if args.n_timesteps is not None else settings["n_timesteps"]
     if n_timesteps is None or n_timesteps <= 0:
         parser.error(f"no n_timesteps in {source} for {args.env}: pass -n")
+    if resume_folder is not None and n_timesteps <= start_steps:
+        print(f"{resume_folder} is already at {start_steps} agent-steps ({trained_agent.name}), its total is {n_timesteps}: "
+              "nothing to do (pass -n with a larger total to extend it)")
+        return resume_folder
 
-    log_path = zoo.new_run_folder(args.log_folder, args.algo, args.env)
     used_hyperparams = {**raw_hyperparams, "n_timesteps": n_timesteps, "n_envs": settings["n_envs"],
                         "policy": settings["policy"], "env_kwargs": env_kwargs}
-    cli_args = {**vars(args), "seed": seed, "hyperparams_file": source, "trained_agent": str(trained_agent or "")}
-    zoo.save_run_config(log_path, args.env, used_hyperparams, cli_args)
-    print(f"Run folder: {log_path}  (hyperparameters from {source}, seed {seed})")
+    if resume_folder is None:
+        log_path = zoo.new_run_folder(args.log_folder, args.algo, args.env)
+        cli_args = {**vars(args), "seed": seed, "hyperparams_file": source, "trained_agent": str(trained_agent or "")}
+        cli_args.pop("resume", None)
+        zoo.save_run_config(log_path, args.env, used_hyperparams, cli_args)
+        print(f"Run folder: {log_path}  (hyperparameters from {source}, seed {seed})")
+    else:
+        log_path = resume_folder
+        with open(log_path / "args.yml") as file:
+            cli_args = yaml.safe_load(file) or {}
+        cli_args["resumes"] = [*cli_args.get("resumes", []), {
+            "from": trained_agent.name, "agent_steps": start_steps, "n_timesteps": n_timesteps,
+            "time": time.strftime("%Y-%m-%dT%H:%M:%S")}]
+        zoo.save_run_config(log_path, args.env, used_hyperparams, cli_args)
+        print(f"Resuming {log_path} from {trained_agent.name} at {start_steps} agent-steps, up to {n_timesteps}")
+    # a resumed run draws new battles and new randomness (the run's seed again would replay the run's start)
+    run_seed = seed if start_steps == 0 else (seed + start_steps) % (2**31 - 1)
 
     try:
-        train_env, eval_env = make_envs(env_kwargs, settings["n_envs"], seed, log_path, args.eval_respawn)
+        train_env, eval_env = make_envs(env_kwargs, settings["n_envs"], run_seed, log_path, args.eval_respawn, start_steps)
         n_slots = train_env.num_envs
         n_agents = env_kwargs["n_agents"]
 
-        from stable_baselines3.common.callbacks import CheckpointCallback, EvalCallback
         from stable_baselines3.common.utils import set_random_seed
 
-        set_random_seed(seed)
+        set_random_seed(run_seed)
         if args.num_threads > 0:
             import torch as th
 
             th.set_num_threads(args.num_threads)
-        callbacks = []
-        if args.eval_freq > 0:
-            callbacks.append(
-                EvalCallback(
-                    eval_env,
-                    # evaluate_policy counts episodes per slot: one battle ends the episodes of all its n_agents slots
-                    n_eval_episodes=args.eval_episodes * n_agents,
-                    eval_freq=zoo.agent_steps_to_calls(args.eval_freq, n_slots),
-                    log_path=str(log_path),
-                    best_model_save_path=str(log_path),
-                    deterministic=not args.eval_stochastic,
-                    verbose=args.verbose,
-                )
-            )
-        if args.save_freq > 0:
-            callbacks.append(
-                CheckpointCallback(
-                    save_freq=zoo.agent_steps_to_calls(args.save_freq, n_slots),
-                    save_path=str(log_path),
-                    name_prefix="rl_model",
-                    save_replay_buffer=args.save_replay_buffer,
-                    verbose=args.verbose,
-                )
-            )
+        callbacks = make_callbacks(args, log_path, eval_env, n_slots, n_agents, start_steps)
 
-        common = dict(seed=seed, tensorboard_log=args.tensorboard_log or None, verbose=args.verbose, device=args.device)
+        common = dict(seed=run_seed, tensorboard_log=args.tensorboard_log or None, verbose=args.verbose, device=args.device)
         if trained_agent is not None:
             # As RL Zoo: the stored policy_kwargs define the network; the other hyperparameters of the file apply
             load_kwargs = {key: value for key, value in algo_kwargs.items() if key != "policy_kwargs"}
             model = algo_class.load(trained_agent, env=train_env, **common, **load_kwargs)
-            replay_buffer = trained_agent.parent / "replay_buffer.pkl"
-            if hasattr(model, "load_replay_buffer") and replay_buffer.is_file():
-                model.load_replay_buffer(replay_buffer)
+            load_replay_buffer(model, trained_agent)
             print(f"Continuing {trained_agent} from {model.num_timesteps} agent-steps")
         else:
             model = algo_class(settings["policy"], train_env, **common, **algo_kwargs)
     except BaseException:
         # the run failed before training started (a bad battle argument, a bad hyperparameter for the algorithm):
-        # leave no half-made run folder behind
-        shutil.rmtree(log_path, ignore_errors=True)
+        # leave no half-made run folder behind (a resumed run's folder is left as it was)
+        if resume_folder is None:
+            shutil.rmtree(log_path, ignore_errors=True)
         raise
 
+    progress_bar = not args.no_progress
+    if progress_bar and not progress_bar_available():
+        print("No progress bar: it needs tqdm and rich (pip install 'sb3_coolman[extra]'); training goes on without it")
+        progress_bar = False
     start = time.time()
-    try:
-        model.learn(
-            total_timesteps=n_timesteps,
-            callback=callbacks,
-            progress_bar=not args.no_progress,
-            reset_num_timesteps=trained_agent is None,
-            tb_log_name=log_path.name,
+    interrupted = None
+    with zoo.SignalStop() as stop:
+        try:
+            model.learn(
+                total_timesteps=n_timesteps - start_steps if resume_folder is not None else n_timesteps,
+                callback=[zoo.StopOnSignalCallback(stop), *callbacks],
+                progress_bar=progress_bar,
+                reset_num_timesteps=trained_agent is None,
+                # the algorithm in the name: runs of several algorithms may share one TensorBoard folder
+                tb_log_name=f"{args.algo}_{log_path.name}",
+            )
+        except KeyboardInterrupt:
+            interrupted = stop.requested or "SIGINT"
+        finally:
+            train_env.close()
+            eval_env.close()
+        interrupted = interrupted or stop.requested
+    final_path = zoo.save_model_atomically(model, log_path / f"{args.env}.zip")
+    if interrupted is not None:
+        checkpoint = zoo.save_checkpoint(model, log_path, args.save_replay_buffer, args.keep_checkpoints)
+        raise zoo.RunInterrupted(
+            f"interrupted by {interrupted} after {model.num_timesteps} agent-steps ({time.time() - start:.0f} s); saved "
+            f"{checkpoint} and {final_path}. Resume with: python examples/train.py --resume {log_path}",
+            zoo.SIGNAL_EXIT_STATUS.get(interrupted, 130),
         )
-    except KeyboardInterrupt:
-        print("Interrupted: saving the model as it is")
-    finally:
-        train_env.close()
-        eval_env.close()
-    final_path = log_path / f"{args.env}.zip"
-    model.save(final_path)
-    if args.save_replay_buffer and hasattr(model, "save_replay_buffer"):
-        model.save_replay_buffer(log_path / "replay_buffer.pkl")
+    if args.save_replay_buffer:
+        zoo.save_replay_buffer_atomically(model, log_path / "replay_buffer.pkl")
     elapsed = time.time() - start
     print(f"Saved {final_path} after {model.num_timesteps} agent-steps ({elapsed:.0f} s)")
     return log_path

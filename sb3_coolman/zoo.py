@@ -22,19 +22,18 @@ scripts take every frequency in learner agent-steps and convert it with :func:`a
 """
 
 import argparse
-import base64
 import copy
 import importlib
 import inspect
-import json
 import os
 import re
-import zipfile
 from pathlib import Path
 from typing import Any, Callable, Optional, Union
 
 import yaml
 from stable_baselines3.common.base_class import BaseAlgorithm
+from stable_baselines3.common.callbacks import BaseCallback, EvalCallback
+from stable_baselines3.common.vec_env import VecEnvWrapper
 
 # --------------------------------------------------------------------------------------------------------------------
 # Algorithms
@@ -70,35 +69,20 @@ def get_algo_class(algo: str) -> type[BaseAlgorithm]:
 
 def _deserialize_policy_class(zip_path: Path) -> Optional[type]:
     """The policy class stored in an SB3 model zip (``None`` when it cannot be read back)."""
-    import cloudpickle  # SB3 serialises classes with cloudpickle
+    from sb3_coolman.common.save_util import read_model_data, saved_policy_class
 
-    with zipfile.ZipFile(zip_path) as archive:
-        if "data" not in archive.namelist():
-            raise ValueError(f"{zip_path} is not a Stable-Baselines3 model zip (it has no 'data' entry).")
-        data = json.loads(archive.read("data").decode())
-    entry = data.get("policy_class")
-    if not isinstance(entry, dict) or ":serialized:" not in entry:
-        return None
-    try:
-        return cloudpickle.loads(base64.b64decode(entry[":serialized:"].encode()))
-    except Exception:  # a class from a module that is not installed here
-        return None
+    return saved_policy_class(read_model_data(zip_path, check_members=False))
 
 
-def algo_of_saved_model(path: Union[str, Path]) -> Optional[str]:
+def algo_of_policy_class(policy_class: type) -> Optional[str]:
     """
-    Which registered algorithm saved a model zip, read from the policy class stored in it.
+    Which registered algorithm a policy class belongs to: an exact match of a ``policy_aliases`` entry wins, otherwise
+    the algorithm whose alias is the closest ancestor of the class (so a CoolmanPPO policy, which derives from SB3's
+    ``ActorCriticPolicy``, is attributed to ``coolman_ppo`` and not to ``ppo``).
 
-    The policy class is matched against each available algorithm's ``policy_aliases``: an exact match wins, otherwise
-    the algorithm whose alias is the closest ancestor of the stored class (so a CoolmanPPO policy, which derives from
-    SB3's ``ActorCriticPolicy``, is attributed to ``coolman_ppo`` and not to ``ppo``).
-
-    :param path: path to the zip.
+    :param policy_class: a policy class.
     :return: the algorithm name, or ``None`` when no registered algorithm matches (or its module is missing).
     """
-    policy_class = _deserialize_policy_class(Path(path))
-    if policy_class is None or not isinstance(policy_class, type):
-        return None
     best_algo, best_distance = None, None
     for algo in ALGOS:
         try:
@@ -113,6 +97,21 @@ def algo_of_saved_model(path: Union[str, Path]) -> Optional[str]:
     return best_algo
 
 
+def algo_of_saved_model(path: Union[str, Path]) -> Optional[str]:
+    """
+    Which registered algorithm saved a model zip, read from the policy class stored in it (see
+    :func:`algo_of_policy_class`).
+
+    :param path: path to the zip.
+    :return: the algorithm name, or ``None`` when no registered algorithm matches (or its module is missing).
+    :raises ValueError: when the file is not a readable model zip.
+    """
+    policy_class = _deserialize_policy_class(Path(path))
+    if policy_class is None:
+        return None
+    return algo_of_policy_class(policy_class)
+
+
 def check_saved_model(path: Union[str, Path], algo: str) -> Path:
     """
     Check that ``path`` is a model zip saved by ``algo``.
@@ -124,8 +123,6 @@ def check_saved_model(path: Union[str, Path], algo: str) -> Path:
     :raises ValueError: when the zip was saved by another registered algorithm.
     """
     path = check_saved_model_path(path)
-    if not zipfile.is_zipfile(path):
-        raise ValueError(f"{path} is not a zip file; expected a model saved with {algo}.save().")
     saved_by = algo_of_saved_model(path)
     if saved_by is not None and saved_by != algo:
         raise ValueError(f"{path} was saved by {saved_by!r}, not by {algo!r}: pass --algo {saved_by}.")
@@ -152,14 +149,18 @@ def load_model(path: Union[str, Path], algo: Optional[str] = None, **kwargs: Any
 def check_saved_model_path(path: Union[str, Path]) -> Path:
     """
     :param path: path to a model zip (``.zip`` may be left out).
-    :return: the existing path.
+    :return: the existing path, checked to be a readable model zip (:func:`sb3_coolman.common.save_util.read_model_data`).
     :raises FileNotFoundError: when there is no such file.
+    :raises ValueError: naming the file and what is wrong with it (not a zip, truncated, corrupt, incomplete).
     """
+    from sb3_coolman.common.save_util import read_model_data
+
     path = Path(path)
     if not path.is_file() and path.with_suffix(".zip").is_file():
         path = path.with_suffix(".zip")
     if not path.is_file():
         raise FileNotFoundError(f"No model at {path}.")
+    read_model_data(path)
     return path
 
 
@@ -356,7 +357,10 @@ def read_hyperparams_file(path: Union[str, Path]) -> dict[str, Any]:
         if not Path(path_str).is_file():
             raise FileNotFoundError(f"No hyperparameter file at {path_str}.")
         with open(path_str) as file:
-            data = yaml.safe_load(file)
+            try:
+                data = yaml.safe_load(file)
+            except yaml.YAMLError as error:
+                raise ValueError(f"{path_str} is not valid YAML: {yaml_error_summary(error)}.") from None
     else:
         try:
             module = importlib.import_module(path_str)
@@ -370,6 +374,18 @@ def read_hyperparams_file(path: Union[str, Path]) -> dict[str, Any]:
     if not isinstance(data, dict):
         raise ValueError(f"{path_str}: expected a mapping keyed by env id, got {type(data).__name__}.")
     return data
+
+
+def yaml_error_summary(error: "yaml.YAMLError") -> str:
+    """
+    :param error: a PyYAML error.
+    :return: one line: what is wrong and where (line and column, counted from 1).
+    """
+    problem = getattr(error, "problem", None) or str(error).splitlines()[0]
+    mark = getattr(error, "problem_mark", None) or getattr(error, "context_mark", None)
+    context = getattr(error, "context", None)
+    where = f" at line {mark.line + 1}, column {mark.column + 1}" if mark is not None else ""
+    return f"{problem}{where}" + (f" ({context})" if context else "")
 
 
 def select_hyperparams(data: dict[str, Any], env_id: str, source: str) -> dict[str, Any]:
@@ -690,7 +706,8 @@ def run_cli(main: Callable[[Optional[list[str]]], Any], argv: Optional[list[str]
     """
     Run a script's ``main`` and turn the errors of bad input (``ValueError``, ``FileNotFoundError``, ``ImportError``)
     into one clear line on stderr and exit status 2, as ``argparse`` does for bad arguments. Set
-    ``SB3_COOLMAN_DEBUG=1`` to get the traceback instead.
+    ``SB3_COOLMAN_DEBUG=1`` to get the traceback instead. A run stopped by a signal (:class:`RunInterrupted`) prints
+    what it saved and exits with 130 (SIGINT) or 143 (SIGTERM).
 
     :param main: the script's main function.
     :param argv: its arguments.
@@ -701,6 +718,9 @@ def run_cli(main: Callable[[Optional[list[str]]], Any], argv: Optional[list[str]
 
     try:
         main(argv)
+    except RunInterrupted as interrupted:
+        print(f"{prog}: {interrupted}", file=sys.stderr)
+        return interrupted.exit_status
     except (ValueError, FileNotFoundError, ImportError) as error:
         if os.environ.get("SB3_COOLMAN_DEBUG"):
             raise
@@ -775,3 +795,427 @@ def locate_from_args(parser: argparse.ArgumentParser, args: argparse.Namespace) 
         args.algo, args.env, args.model, args.log_folder, args.exp_id, args.load_best, args.load_checkpoint,
         args.load_last_checkpoint,
     )
+
+
+# --------------------------------------------------------------------------------------------------------------------
+# Runs that survive: signals, atomic saves, resuming a run in its own folder
+# --------------------------------------------------------------------------------------------------------------------
+
+#: Exit status of a run stopped by each signal (128 + the signal's number, as a shell reports it).
+SIGNAL_EXIT_STATUS = {"SIGINT": 130, "SIGTERM": 143}
+#: Checkpoints kept by default: the latest few (``best_model.zip`` and the final model are kept as well).
+DEFAULT_KEEP_CHECKPOINTS = 3
+
+
+class RunInterrupted(Exception):
+    """
+    A run was stopped by SIGINT or SIGTERM after saving its model; :func:`run_cli` prints the message and exits with
+    ``exit_status`` (130 or 143), so that a wrapper can tell an interrupted run from a finished one.
+
+    :param message: what was saved and how to resume.
+    :param exit_status: the process exit status.
+    """
+
+    def __init__(self, message: str, exit_status: int) -> None:
+        super().__init__(message)
+        self.exit_status = exit_status
+
+
+class SignalStop:
+    """
+    Context manager that turns the first SIGINT or SIGTERM into a request to stop (``requested`` holds the signal's
+    name), which :class:`StopOnSignalCallback` honours at the next environment step, so that the run stops between
+    two steps and saves a consistent model. A second signal raises ``KeyboardInterrupt`` at once. The previous
+    handlers are restored on exit. Outside the main thread (where Python cannot install handlers) it does nothing.
+    """
+
+    def __init__(self) -> None:
+        self.requested: Optional[str] = None
+        self._previous: dict[int, Any] = {}
+
+    def _handle(self, signum: int, frame: Any) -> None:
+        import signal
+
+        name = signal.Signals(signum).name
+        if self.requested is not None:
+            raise KeyboardInterrupt(f"second signal ({name})")
+        self.requested = name
+        print(f"\n{name} received: stopping at the next step and saving the model (send it again to stop at once)",
+              flush=True)
+
+    def __enter__(self) -> "SignalStop":
+        import signal
+        import threading
+
+        if threading.current_thread() is threading.main_thread():
+            for signum in (signal.SIGINT, signal.SIGTERM):
+                self._previous[signum] = signal.signal(signum, self._handle)
+        return self
+
+    def __exit__(self, *exc_info: Any) -> None:
+        import signal
+
+        for signum, handler in self._previous.items():
+            signal.signal(signum, handler)
+        self._previous.clear()
+
+
+
+class StopOnSignalCallback(BaseCallback):
+    """
+    Stops ``learn`` at the next environment step once a :class:`SignalStop` has received a signal.
+
+    :param stop: the signal handler.
+    """
+
+    def __init__(self, stop: SignalStop) -> None:
+        super().__init__()
+        self.stop = stop
+
+    def _on_step(self) -> bool:
+        return self.stop.requested is None
+
+
+def save_model_atomically(model: BaseAlgorithm, path: Union[str, Path]) -> Path:
+    """
+    ``model.save(path)`` through a temporary file renamed into place, so that a kill during the save leaves the previous
+    file (or none), never a truncated zip.
+
+    :param model: the model.
+    :param path: the ``.zip`` path.
+    :return: the path.
+    """
+    path = Path(path)
+    temporary = path.with_name(f".{path.stem}.tmp.zip")
+    model.save(temporary)
+    os.replace(temporary, path)
+    return path
+
+
+def save_replay_buffer_atomically(model: BaseAlgorithm, path: Union[str, Path]) -> Optional[Path]:
+    """
+    :param model: an off-policy model (others are skipped).
+    :param path: the ``.pkl`` path.
+    :return: the path, ``None`` when the model has no replay buffer.
+    """
+    if getattr(model, "replay_buffer", None) is None or not hasattr(model, "save_replay_buffer"):
+        return None
+    path = Path(path)
+    temporary = path.with_name(f".{path.stem}.tmp.pkl")
+    model.save_replay_buffer(temporary)
+    os.replace(temporary, path)
+    return path
+
+
+def checkpoint_path(folder: Union[str, Path], steps: int) -> Path:
+    """:param folder: the run folder. :param steps: agent-steps. :return: ``<folder>/rl_model_<steps>_steps.zip``."""
+    return Path(folder) / f"rl_model_{int(steps)}_steps.zip"
+
+
+def replay_buffer_checkpoint_path(folder: Union[str, Path], steps: int) -> Path:
+    """The replay buffer saved with a checkpoint (SB3's ``CheckpointCallback`` naming)."""
+    return Path(folder) / f"rl_model_replay_buffer_{int(steps)}_steps.pkl"
+
+
+def save_checkpoint(model: BaseAlgorithm, folder: Union[str, Path], save_replay_buffer: bool = False,
+                    keep: int = DEFAULT_KEEP_CHECKPOINTS) -> Path:
+    """
+    Save ``rl_model_<num_timesteps>_steps.zip`` (and its replay buffer), atomically, then delete the older checkpoints
+    beyond the ``keep`` latest.
+
+    :param model: the model.
+    :param folder: the run folder.
+    :param save_replay_buffer: also save the replay buffer (off-policy algorithms).
+    :param keep: checkpoints to keep (0 or less: all).
+    :return: the checkpoint path.
+    """
+    path = save_model_atomically(model, checkpoint_path(folder, model.num_timesteps))
+    if save_replay_buffer:
+        save_replay_buffer_atomically(model, replay_buffer_checkpoint_path(folder, model.num_timesteps))
+    prune_checkpoints(folder, keep)
+    return path
+
+
+def list_checkpoints(folder: Union[str, Path]) -> list[tuple[int, Path]]:
+    """:param folder: a run folder. :return: ``(agent-steps, path)`` of its checkpoints, oldest first."""
+    folder = Path(folder)
+    if not folder.is_dir():
+        return []
+    return sorted((steps, child) for child in folder.iterdir() if (steps := checkpoint_steps(child)) is not None)
+
+
+def prune_checkpoints(folder: Union[str, Path], keep: int) -> list[Path]:
+    """
+    Delete all but the ``keep`` latest checkpoints of a run folder, with their replay buffers.
+
+    :param folder: the run folder.
+    :param keep: checkpoints to keep (0 or less: keep all).
+    :return: the deleted files.
+    """
+    if keep <= 0:
+        return []
+    deleted = []
+    for steps, path in list_checkpoints(folder)[:-keep]:
+        for victim in (path, replay_buffer_checkpoint_path(folder, steps)):
+            if victim.is_file():
+                victim.unlink()
+                deleted.append(victim)
+    return deleted
+
+
+class RunCheckpointCallback(BaseCallback):
+    """
+    SB3's ``CheckpointCallback`` for a run folder: saves ``rl_model_<agent-steps>_steps.zip`` every ``save_freq`` env
+    calls, atomically (a kill during the save cannot leave a truncated checkpoint for ``--resume`` to trip on), and
+    keeps only the ``keep`` latest.
+
+    :param save_freq: env calls between two checkpoints.
+    :param save_path: the run folder.
+    :param save_replay_buffer: also save the replay buffer (off-policy algorithms).
+    :param keep: checkpoints to keep (0 or less: all).
+    :param verbose: 2 prints each save.
+    """
+
+    def __init__(self, save_freq: int, save_path: Union[str, Path], save_replay_buffer: bool = False,
+                 keep: int = DEFAULT_KEEP_CHECKPOINTS, verbose: int = 0) -> None:
+        super().__init__(verbose)
+        self.save_freq = save_freq
+        self.save_path = Path(save_path)
+        self.save_replay_buffer = save_replay_buffer
+        self.keep = keep
+
+    def _on_step(self) -> bool:
+        if self.n_calls % self.save_freq == 0:
+            path = save_checkpoint(self.model, self.save_path, self.save_replay_buffer, self.keep)
+            if self.verbose >= 2:
+                print(f"Saving model checkpoint to {path}")
+        return True
+
+
+class SaveBestCallback(BaseCallback):
+    """``callback_on_new_best`` of an ``EvalCallback``: saves ``best_model.zip`` atomically. :param path: the zip."""
+
+    def __init__(self, path: Union[str, Path]) -> None:
+        super().__init__()
+        self.path = Path(path)
+
+    def _on_step(self) -> bool:
+        save_model_atomically(self.model, self.path)
+        return True
+
+
+
+class AgentStepsInfo(VecEnvWrapper):
+    """
+    Puts the run's step count (learner agent-steps, ``num_timesteps`` after this step) in every info as
+    ``agent_steps``, so that a ``VecMonitor`` with ``info_keywords=("agent_steps",)`` writes it in each row of
+    ``monitor.csv``: the column that lets a resumed run cut the rows logged after its checkpoint.
+
+    :param venv: the vec env (below the ``VecMonitor``).
+    :param start_steps: the run's step count at the start (the checkpoint's, when resuming).
+    """
+
+    def __init__(self, venv: Any, start_steps: int = 0) -> None:
+        super().__init__(venv)
+        self.agent_steps = int(start_steps)
+
+    def reset(self) -> Any:
+        return self.venv.reset()
+
+    def step_wait(self) -> Any:
+        obs, rewards, dones, infos = self.venv.step_wait()
+        self.agent_steps += self.num_envs
+        for info in infos:
+            info["agent_steps"] = self.agent_steps
+        return obs, rewards, dones, infos
+
+
+def truncate_monitor(path: Union[str, Path], steps: int) -> tuple[int, float]:
+    """
+    Cut a run's ``monitor.csv`` back to the rows logged up to ``steps`` agent-steps (rows after a resumed checkpoint
+    would be logged again), and drop a half-written last line (a kill during a write).
+
+    :param path: the ``monitor.csv``.
+    :param steps: the checkpoint's step count.
+    :return: the number of rows dropped, and the ``t`` (wall seconds since the run started) of the last row kept, so that
+        the continuation's ``t`` goes on from there.
+    """
+    import csv
+
+    path = Path(path)
+    with open(path, newline="") as file:
+        header = file.readline()
+        rows = list(csv.DictReader(file))
+    fieldnames = [name for name in (rows[0].keys() if rows else []) if name is not None]
+    if not fieldnames:
+        with open(path, newline="") as file:
+            file.readline()
+            fieldnames = next(csv.reader(file), [])
+    kept, dropped, last_t = [], 0, 0.0
+    for row in rows:
+        try:
+            complete = None not in row and all(row.get(name) not in (None, "") for name in ("r", "l", "t"))
+            row_steps = float(row["agent_steps"]) if row.get("agent_steps") not in (None, "") else None
+            last = float(row["t"]) if complete else None
+        except ValueError:
+            complete, row_steps = False, None
+        if not complete or (row_steps is not None and row_steps > steps):
+            dropped += 1
+            continue
+        kept.append(row)
+        last_t = last
+    if "agent_steps" not in fieldnames:
+        fieldnames.append("agent_steps")  # rows of an older monitor keep an empty value
+    temporary = path.with_name(f".{path.name}.tmp")
+    with open(temporary, "w", newline="\n") as file:
+        file.write(header if header.startswith("#") else "#{}\n")
+        writer = csv.DictWriter(file, fieldnames=fieldnames, extrasaction="ignore")
+        writer.writeheader()
+        writer.writerows(kept)
+    os.replace(temporary, path)
+    return dropped, last_t
+
+
+def make_run_monitor(venv: Any, folder: Union[str, Path], start_steps: int = 0) -> Any:
+    """
+    The training env's ``VecMonitor`` for a run folder, with the ``agent_steps`` column (see :class:`AgentStepsInfo`).
+    When ``start_steps > 0`` and the folder has a ``monitor.csv`` (a resumed run), the file is cut back to
+    ``start_steps`` and continued: rows are appended and ``t`` goes on from the last row kept.
+
+    :param venv: the training vec env.
+    :param folder: the run folder.
+    :param start_steps: the run's step count at the start.
+    :return: the monitored vec env.
+    """
+    import time
+
+    from stable_baselines3.common.monitor import ResultsWriter
+    from stable_baselines3.common.vec_env import VecMonitor
+
+    path = Path(folder) / "monitor.csv"
+    resume = start_steps > 0 and path.is_file()
+    last_t = truncate_monitor(path, start_steps)[1] if resume else 0.0
+    monitor = VecMonitor(AgentStepsInfo(venv, start_steps), info_keywords=("agent_steps",))
+    monitor.t_start = time.time() - last_t
+    # VecMonitor always overwrites its file: its ResultsWriter, made here, can append
+    monitor.results_writer = ResultsWriter(str(path), header={"t_start": monitor.t_start, "env_id": "None"},
+                                           extra_keys=("agent_steps",), override_existing=not resume)
+    return monitor
+
+
+
+class RunEvalCallback(EvalCallback):
+    """
+    SB3's ``EvalCallback`` for a run folder that may be resumed: ``evaluations.npz`` is continued (the evaluations up
+    to ``start_steps`` are read back, those after it dropped, and new ones appended) instead of overwritten, the best
+    mean reward so far is restored (a resumed run does not replace ``best_model.zip`` by a worse model), and both files
+    are written atomically.
+
+    :param eval_env: the evaluation env.
+    :param log_path: the run folder (``evaluations.npz`` and ``best_model.zip`` go there).
+    :param start_steps: the run's step count at the start (0 for a new run).
+    :param kwargs: SB3's ``EvalCallback`` arguments (``n_eval_episodes``, ``eval_freq``, ``deterministic``, ...).
+    """
+
+    def __init__(self, eval_env: Any, log_path: Union[str, Path], start_steps: int = 0, **kwargs: Any) -> None:
+        import numpy as np
+
+        folder = Path(log_path)
+        super().__init__(eval_env, log_path=str(folder), best_model_save_path=None,
+                         callback_on_new_best=SaveBestCallback(folder / "best_model.zip"), **kwargs)
+        self.npz_path = folder / "evaluations.npz"
+        # np.savez appends ".npz": SB3 writes to the temporary name, _on_step renames it into place
+        self.log_path = str(folder / ".evaluations.tmp")
+        if start_steps > 0 and self.npz_path.is_file():
+            try:
+                with np.load(self.npz_path) as data:
+                    keep = data["timesteps"] <= start_steps
+                    self.evaluations_timesteps = [int(step) for step in data["timesteps"][keep]]
+                    self.evaluations_results = [list(row) for row in data["results"][keep]]
+                    self.evaluations_length = [list(row) for row in data["ep_lengths"][keep]]
+                    if "successes" in data:
+                        self.evaluations_successes = [list(row) for row in data["successes"][keep]]
+            except Exception as error:  # a file damaged by a kill in an older version: start the history again
+                print(f"WARNING: cannot read {self.npz_path} ({error}); its evaluations are not continued")
+            if self.evaluations_results:
+                self.best_mean_reward = float(max(np.mean(row) for row in self.evaluations_results))
+
+    def _on_step(self) -> bool:
+        continue_training = super()._on_step()
+        temporary = Path(self.log_path + ".npz")
+        if temporary.is_file():
+            os.replace(temporary, self.npz_path)
+        return continue_training
+
+
+def model_steps(path: Union[str, Path]) -> Optional[int]:
+    """:param path: a model zip. :return: its ``num_timesteps``, ``None`` when it is not a readable model zip."""
+    from sb3_coolman.common.save_util import saved_num_timesteps
+
+    try:
+        return saved_num_timesteps(path)
+    except (ValueError, FileNotFoundError):
+        return None
+
+
+def is_run_folder(folder: Union[str, Path]) -> bool:
+    """:param folder: a folder. :return: whether ``examples/train.py`` wrote it (it has ``args.yml`` and ``config.yml``)."""
+    folder = Path(folder)
+    return (folder / "args.yml").is_file() and (folder / "config.yml").is_file()
+
+
+def latest_model_in_run(folder: Union[str, Path], env_id: str) -> tuple[Path, int, list[Path]]:
+    """
+    The model a resumed run continues from: the readable one with the most agent-steps among the checkpoints and the
+    final model ``<env id>.zip``.
+
+    :param folder: the run folder.
+    :param env_id: the env id (names the final model).
+    :return: its path, its step count, and the damaged candidates that were passed over (newest first).
+    :raises FileNotFoundError: when the folder holds no readable model.
+    """
+    folder = Path(folder)
+    candidates = [path for _, path in list_checkpoints(folder)]
+    if (folder / f"{env_id}.zip").is_file():
+        candidates.append(folder / f"{env_id}.zip")
+    readable, damaged = [], []
+    for path in candidates:
+        steps = model_steps(path)
+        if steps is None:
+            damaged.append(path)
+        else:
+            readable.append((steps, path.name != f"{env_id}.zip", path))
+    if not readable:
+        raise FileNotFoundError(
+            f"No readable model in {folder} to resume from (no checkpoint and no {env_id}.zip"
+            + (f"; damaged: {[path.name for path in damaged]}" if damaged else "") + "): start a new run."
+        )
+    steps, _, path = max(readable)  # at equal steps, prefer a checkpoint (it has the replay buffer beside it)
+    return path, steps, damaged[::-1]
+
+
+class TensorBoardPurge(BaseCallback):
+    """
+    For a resumed run: at the start of training, reopen the TensorBoard writer with ``purge_step`` so that TensorBoard
+    hides the points logged after the checkpoint (after a ``kill -9``) and the curve goes on without a zigzag.
+
+    :param start_steps: the checkpoint's step count.
+    """
+
+    def __init__(self, start_steps: int) -> None:
+        super().__init__()
+        self.start_steps = int(start_steps)
+
+    def _on_training_start(self) -> None:
+        from stable_baselines3.common.logger import TensorBoardOutputFormat
+
+        for output in self.model.logger.output_formats:
+            if isinstance(output, TensorBoardOutputFormat):
+                from torch.utils.tensorboard import SummaryWriter
+
+                log_dir = output.writer.log_dir
+                output.writer.close()
+                output.writer = SummaryWriter(log_dir=log_dir, purge_step=self.start_steps)
+
+    def _on_step(self) -> bool:
+        return True

@@ -20,6 +20,7 @@ from stable_baselines3.common.vec_env import VecEnv
 
 from sb3_coolman.baselines.dgn_buffers import GroupReplayBuffer, GroupReplayBufferSamples
 from sb3_coolman.baselines.dgn_policies import CnnPolicy, DGNPolicy, MlpPolicy
+from sb3_coolman.common.save_util import CheckedLoadMixin
 
 SelfDGN = TypeVar("SelfDGN", bound="DGN")
 
@@ -51,7 +52,7 @@ def relation_kl(log_probs: th.Tensor, target_log_probs: th.Tensor, mask: th.Tens
     return (kl * weights).sum() / weights.sum().clamp(min=1.0)
 
 
-class DGN(OffPolicyAlgorithm):
+class DGN(CheckedLoadMixin, OffPolicyAlgorithm):
     """
     DGN (Graph Convolutional Reinforcement Learning for multi-agent cooperation).
 

@@ -16,6 +16,7 @@ from stable_baselines3.common.vec_env import VecEnv, unwrap_vec_normalize
 
 from sb3_coolman.common.buffers import GroupedRolloutBuffer, alive_slots
 from sb3_coolman.common.policies import CoolmanActorCriticPolicy
+from sb3_coolman.common.save_util import CheckedLoadMixin
 from sb3_coolman.coolman.policies import CnnPolicy, MlpPolicy
 
 SelfCoolmanPPO = TypeVar("SelfCoolmanPPO", bound="CoolmanPPO")
@@ -25,7 +26,7 @@ def _is_positive_int(value: Any) -> bool:
     return not isinstance(value, bool) and isinstance(value, (int, np.integer)) and value > 0
 
 
-class CoolmanPPO(PPO):
+class CoolmanPPO(CheckedLoadMixin, PPO):
     """
     CooLMAN (Cooperation Learning in time-varying Multi-Agent Networks): PPO whose critic diffuses information
     between the agents of a team with the heat kernel of an attention graph.

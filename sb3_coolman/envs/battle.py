@@ -47,6 +47,7 @@ Conventions (code downstream relies on them):
   actions give the same trajectory.
 """
 
+import inspect
 import math
 from typing import Any, Dict, List, Optional, Tuple
 
@@ -256,7 +257,11 @@ class BattleEnv(ParallelEnv, EzPickle):
         self.render_mode = render_mode
         unknown = sorted(set(reward_args) - set(DEFAULT_REWARD_ARGS))
         if unknown:
-            raise ValueError(f"Unknown BattleEnv arguments {unknown}; reward arguments are {sorted(DEFAULT_REWARD_ARGS)}.")
+            arguments = [name for name in inspect.signature(BattleEnv.__init__).parameters if name not in ("self", "reward_args")]
+            raise ValueError(
+                f"Unknown BattleEnv arguments {unknown}; its arguments are {arguments} and the reward arguments "
+                f"{sorted(DEFAULT_REWARD_ARGS)}."
+            )
         self.reward_args = dict(DEFAULT_REWARD_ARGS)
         for key, value in reward_args.items():
             if isinstance(value, bool) or not isinstance(value, (int, float, np.number)) or not np.isfinite(value):

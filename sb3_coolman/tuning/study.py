@@ -548,6 +548,8 @@ def write_best_hyperparams(
     if isinstance(entry["n_timesteps"], float) and entry["n_timesteps"].is_integer():
         entry["n_timesteps"] = int(entry["n_timesteps"])  # YAML's 2e6 is a float; train.py takes either
     entry.setdefault("policy", "CnnPolicy")
+    # the battle the trials were scored on (the env id's, the base entry's and --env-kwargs), so that train.py trains on it
+    entry["env_kwargs"] = {**settings.battle_kwargs, **dict(entry.get("env_kwargs") or {})}
     path = Path(path)
     actions = "greedy" if settings.deterministic_eval else "stochastic"
     opponent = settings.battle_kwargs.get("opponent")
