@@ -5,9 +5,11 @@ Learning curves from the training logs: the mean and the 95% band over seeds (ru
     python examples/plot_curves.py -f logs --env battle-8v8 --by k         # Figure 3b: CoolMAN with different K
     python examples/plot_curves.py --runs logs/coolman_ppo/battle-8v8_1 logs/coolman_ppo/battle-8v8_2 -o k2.png
 
-Every run folder ``<log folder>/<algo>/<env>_<run>/`` is one seed of its group (its algorithm with ``--by algo``;
-its ``k_neighbors`` with ``--by k``, CoolmanPPO runs only). The y axis is the paper's mean reward (footnote 2: a
-battle's total learner reward / (number of agents x time steps)):
+Every seed of a group (its algorithm with ``--by algo``; its ``k_neighbors`` with ``--by k``, CoolmanPPO runs only) is
+one curve: run folders with the same seed (a run continued from another's model with ``-i``) are stitched into one
+curve over their step ranges (a run resumed with ``--resume`` is one folder already). A run folder with nothing to
+plot yet (no ``monitor.csv`` row, no ``evaluations.npz``) is skipped with a warning. The y axis is the paper's mean
+reward (footnote 2: a battle's total learner reward / (number of agents x time steps)):
 
 - ``--source monitor`` (default): the training episodes of ``monitor.csv``; each row is one agent's episode, and
   ``r / l`` averaged over a battle's agents is that battle's mean reward. Rows are smoothed over ``--window``
@@ -71,7 +73,46 @@ def run_info(run: Path) -> dict[str, Any]:
         k_neighbors = zoo.parse_policy_kwargs(config.get("hyperparams", {}).get("policy_kwargs")).get("k_neighbors", 2)
     if "n_agents" not in env_kwargs:
         raise ValueError(f"{run}: no config.yml/args.yml saying how many agents the battle had (was it written by train.py?).")
-    return dict(algo=algo, n_agents=int(env_kwargs["n_agents"]), k_neighbors=k_neighbors)
+    return dict(algo=algo, n_agents=int(env_kwargs["n_agents"]), k_neighbors=k_neighbors, seed=config.get("seed"),
+                trained_agent=config.get("trained_agent") or None)
+
+
+def start_steps(run: Path, info: dict[str, Any]) -> int:
+    """
+    The step count a run started from: 0, or the ``num_timesteps`` of the model it was continued from with ``-i``
+    (only needed for monitors written before the ``agent_steps`` column).
+
+    :param run: the run folder.
+    :param info: its :func:`run_info`.
+    :return: agent-steps.
+    """
+    if not info["trained_agent"]:
+        return 0
+    steps = zoo.model_steps(info["trained_agent"])
+    if steps is None:
+        print(f"WARNING: {run} continued {info['trained_agent']}, which is gone: its curve starts at 0", file=sys.stderr)
+    return steps or 0
+
+
+def stitch(segments: list[tuple[np.ndarray, np.ndarray]]) -> tuple[np.ndarray, np.ndarray]:
+    """
+    One curve from the curves of runs of one seed (a run and its continuations): ordered by their first x, each
+    segment's points from the next segment's start on are replaced by the next segment's.
+
+    Shapes:
+        - return: x (n,), y (n,)
+
+    :param segments: (x, y) of each run.
+    :return: the stitched x and y.
+    """
+    segments = sorted(segments, key=lambda segment: segment[0][0])
+    xs, ys = [], []
+    for index, (x, y) in enumerate(segments):
+        end = segments[index + 1][0][0] if index + 1 < len(segments) else np.inf
+        keep = x < end
+        xs.append(x[keep])
+        ys.append(y[keep])
+    return np.concatenate(xs), np.concatenate(ys)
 
 
 def smooth(values: np.ndarray, window: int) -> np.ndarray:
@@ -94,7 +135,8 @@ def load_curve(run: Path, source: str, x_axis: str, window: int) -> tuple[np.nda
     :param window: smoothing window in battles (monitor source).
     :return: x and the mean reward.
     """
-    n_agents = run_info(run)["n_agents"]
+    info = run_info(run)
+    n_agents = info["n_agents"]
     if source == "monitor":
         path = run / "monitor.csv"
         if not path.is_file():
@@ -105,8 +147,15 @@ def load_curve(run: Path, source: str, x_axis: str, window: int) -> tuple[np.nda
             raise ValueError(f"{path} has no finished episode yet.")
         # one row per agent episode: r / l is its reward per step; the battle's mean reward is the mean over agents
         y = smooth(returns / np.maximum(lengths, 1), window * n_agents)
-        x = np.cumsum(lengths) if x_axis == "steps" else np.arange(1, len(returns) + 1) / n_agents
-        return x.astype(np.float64), y
+        steps = np.asarray(columns.get("agent_steps", []), dtype=np.float64)
+        if len(steps) != len(returns) or not np.all(np.isfinite(steps)):
+            # a monitor without the run's step count (older train.py): the agent-steps of the finished episodes
+            steps = start_steps(run, info) + np.cumsum(lengths)
+        if x_axis == "steps":
+            return steps.astype(np.float64), y
+        # battles: agent episodes / n_agents, counted from the run's start when it continued another's model
+        first = start_steps(run, info) / (n_agents * zoo.read_run_config(run).get("env_kwargs", {}).get("max_cycles", 500))
+        return first + np.arange(1, len(returns) + 1) / n_agents, y
     path = run / "evaluations.npz"
     if not path.is_file():
         raise FileNotFoundError(f"No evaluations.npz in {run} (train with --eval-freq > 0).")
@@ -174,23 +223,30 @@ def main(argv: Optional[list[str]] = None) -> Path:
     if not runs:
         raise FileNotFoundError(f"No run of {args.env} under {args.log_folder} (train with examples/train.py first).")
 
-    groups: dict[str, list[tuple[np.ndarray, np.ndarray]]] = {}
+    # group -> seed -> the curves of that seed's run folders (a run and its continuations)
+    seeds: dict[str, dict[Any, list[tuple[np.ndarray, np.ndarray]]]] = {}
     for run in runs:
-        info = run_info(run)
-        if args.by == "k":
-            if info["algo"] != "coolman_ppo":
+        try:
+            info = run_info(run)
+            if args.by == "k" and info["algo"] != "coolman_ppo":
                 continue
-            group = f"CoolMAN K={info['k_neighbors']}"
-        else:
-            group = info["algo"]
-        groups.setdefault(group, []).append(load_curve(run, args.source, args.x_axis, args.window))
-    if not groups:
-        raise ValueError(f"No CoolmanPPO run among {[str(run) for run in runs]} to group by K.")
+            curve = load_curve(run, args.source, args.x_axis, args.window)
+        except (ValueError, FileNotFoundError) as error:
+            print(f"WARNING: skipped {run}: {error}", file=sys.stderr)
+            continue
+        group = f"CoolMAN K={info['k_neighbors']}" if args.by == "k" else info["algo"]
+        seed = info["seed"] if info["seed"] is not None else str(run)
+        seeds.setdefault(group, {}).setdefault(seed, []).append(curve)
+    if not seeds:
+        what = "CoolmanPPO run" if args.by == "k" else "run"
+        raise ValueError(f"No {what} with a curve to plot among {[str(run) for run in runs]}.")
+    groups = {group: [stitch(segments) for segments in by_seed.values()] for group, by_seed in seeds.items()}
 
     fig, axis = plt.subplots(figsize=(7, 4.5))
     for group, curves in sorted(groups.items()):
         grid, mean, low, high = aggregate(curves, args.n_points)
-        line = axis.plot(grid, mean, label=f"{group} ({len(curves)} seed{'s' if len(curves) > 1 else ''})")[0]
+        line = axis.plot(grid, mean, marker="o" if len(grid) < 2 else None,
+                         label=f"{group} ({len(curves)} seed{'s' if len(curves) > 1 else ''})")[0]
         if len(curves) > 1:
             axis.fill_between(grid, low, high, color=line.get_color(), alpha=0.2)
     axis.set_xlabel("learner agent-steps" if args.x_axis == "steps" else "episodes (battles)")
@@ -204,7 +260,9 @@ def main(argv: Optional[list[str]] = None) -> Path:
     output.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(output, dpi=120)
     plt.close(fig)
-    print(f"Curves of {sum(len(curves) for curves in groups.values())} runs in {len(groups)} groups: {output}")
+    n_folders = sum(len(segments) for by_seed in seeds.values() for segments in by_seed.values())
+    print(f"Curves of {sum(len(curves) for curves in groups.values())} seeds ({n_folders} runs) in {len(groups)} groups: "
+          f"{output}")
     return output
 
 

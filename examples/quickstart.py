@@ -85,6 +85,15 @@ def main(argv: Optional[list[str]] = None) -> Path:
     else:
         print(f"Opponent: {train_args.env_kwargs['opponent']} (given on the command line)")
 
+    if train_args.n_timesteps is not None and train_args.n_timesteps > 0:
+        # a short budget may end before any training battle does (a battle is max_cycles steps of every slot): the
+        # curve then comes from the evaluations, so make sure there are some
+        most = max(train_args.n_timesteps // 2, 1)
+        if train_args.eval_freq <= 0 or train_args.eval_freq > most:
+            print(f"NOTE: evaluating every {most} agent-steps (not {train_args.eval_freq}) so that -n "
+                  f"{train_args.n_timesteps} gives points for the learning curve")
+            train_args.eval_freq = most
+
     run = train.train(train_parser, train_args)
     config = zoo.read_run_config(run)
     env_kwargs = {key: value for key, value in config["env_kwargs"].items() if key != "respawn"}
@@ -112,8 +121,15 @@ def main(argv: Optional[list[str]] = None) -> Path:
     with open(run / "evaluation.json", "w") as file:
         json.dump(all_results[0], file, indent=2, default=float)
 
-    curve_path = plot_curves.main(["--runs", str(run), "--window", "4", "-o", str(run / "learning_curve.png"),
-                                   "--title", f"CoolMAN on {train_args.env}: training episodes"])
+    monitor = run / "monitor.csv"
+    if monitor.is_file() and zoo.read_monitor_csv(monitor).get("r"):
+        source, what = "monitor", "training episodes"
+    else:
+        source, what = "eval", "evaluation battles"
+        print(f"NOTE: no training battle ended within {train_args.n_timesteps} agent-steps (a battle lasts "
+              f"{env_kwargs.get('max_cycles')} steps of each of the team's slots): the learning curve shows the evaluations")
+    curve_path = plot_curves.main(["--runs", str(run), "--source", source, "--window", "4",
+                                   "-o", str(run / "learning_curve.png"), "--title", f"CoolMAN on {train_args.env}: {what}"])
     stats, frames = enjoy.play_battle(model, env_kwargs, seed=args.gif_seed, title=f"CoolMAN vs {env_kwargs['opponent']}")
     gif_path = enjoy.save_gif(frames, run / "battle.gif", fps=8.0)
     print(f"Battle in the GIF: winner {stats['winner']}, hits {stats['hits']}, expired {stats['expired']}")

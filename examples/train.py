@@ -276,7 +276,8 @@ def train(parser: argparse.ArgumentParser, args: argparse.Namespace) -> Path:
         trained_agent = zoo.check_saved_model(resume_point(args, resume_folder), args.algo)
     else:
         trained_agent = zoo.check_saved_model(args.trained_agent, args.algo) if args.trained_agent else None
-    start_steps = 0 if resume_folder is None else zoo.model_steps(trained_agent) or 0
+    # the run's step count at the start: monitor rows and evaluations are numbered from it
+    start_steps = 0 if trained_agent is None else zoo.model_steps(trained_agent) or 0
 
     seed = args.seed if args.seed >= 0 else int(np.random.randint(2**31 - 1))
     raw_hyperparams, source = zoo.load_hyperparams(args.algo, args.env, HYPERPARAMS_DIR, args.conf_file)

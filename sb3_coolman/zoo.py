@@ -984,6 +984,10 @@ class RunCheckpointCallback(BaseCallback):
         self.save_replay_buffer = save_replay_buffer
         self.keep = keep
 
+    def _init_callback(self) -> None:
+        # count env calls from the run's start, so that a resumed run keeps the same checkpoint grid
+        self.n_calls = self.model.num_timesteps // self.model.get_env().num_envs
+
     def _on_step(self) -> bool:
         if self.n_calls % self.save_freq == 0:
             path = save_checkpoint(self.model, self.save_path, self.save_replay_buffer, self.keep)
@@ -1139,6 +1143,11 @@ class RunEvalCallback(EvalCallback):
                 print(f"WARNING: cannot read {self.npz_path} ({error}); its evaluations are not continued")
             if self.evaluations_results:
                 self.best_mean_reward = float(max(np.mean(row) for row in self.evaluations_results))
+
+    def _init_callback(self) -> None:
+        super()._init_callback()
+        # count env calls from the run's start, so that a resumed run keeps the same evaluation grid
+        self.n_calls = self.model.num_timesteps // self.model.get_env().num_envs
 
     def _on_step(self) -> bool:
         continue_training = super()._on_step()

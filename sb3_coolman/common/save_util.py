@@ -14,6 +14,7 @@ import io
 import json
 import pathlib
 import zipfile
+import zlib
 from typing import Any, Optional, Union
 
 #: Members every SB3 model zip has.
@@ -55,12 +56,15 @@ def read_model_data(path: Union[str, pathlib.Path], check_members: bool = True) 
                 f"(its members are {names})."
             )
         if check_members:
-            try:
-                bad_member = archive.testzip()
-            except (zipfile.BadZipFile, OSError, EOFError) as error:
-                raise ValueError(f"{path} is a damaged zip file ({error}).") from None
-            if bad_member is not None:
-                raise ValueError(f"{path}: its member {bad_member!r} is corrupt (bad CRC); the file was damaged.")
+            for info in archive.infolist():
+                try:
+                    with archive.open(info) as member:
+                        while member.read(1 << 20):  # checks the CRC at the end
+                            pass
+                except (zipfile.BadZipFile, zlib.error, OSError, EOFError) as error:
+                    raise ValueError(
+                        f"{path}: its member {info.filename!r} is corrupt ({error}); the file was damaged."
+                    ) from None
         try:
             text = archive.read("data").decode()
         except (zipfile.BadZipFile, OSError, EOFError, UnicodeDecodeError) as error:

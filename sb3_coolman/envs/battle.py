@@ -257,7 +257,8 @@ class BattleEnv(ParallelEnv, EzPickle):
         self.render_mode = render_mode
         unknown = sorted(set(reward_args) - set(DEFAULT_REWARD_ARGS))
         if unknown:
-            arguments = [name for name in inspect.signature(BattleEnv.__init__).parameters if name not in ("self", "reward_args")]
+            parameters = inspect.signature(BattleEnv.__init__).parameters
+            arguments = [name for name in parameters if name not in ("self", "reward_args")]
             raise ValueError(
                 f"Unknown BattleEnv arguments {unknown}; its arguments are {arguments} and the reward arguments "
                 f"{sorted(DEFAULT_REWARD_ARGS)}."
