@@ -153,6 +153,8 @@ def main(argv: Optional[list[str]] = None) -> Path:
     if args.resume is None and args.trained_agent:
         # a model of a run folder: continue that run in its folder (a zip elsewhere starts a new run, as in RL Zoo)
         path = zoo.check_saved_model_path(args.trained_agent)
+        if args.algo in zoo.ALGOS:
+            zoo.check_saved_model(path, args.algo)  # "saved by X, not by Y: pass --algo X" before anything else
         if zoo.is_run_folder(path.parent):
             args.resume = str(path.parent)
     if args.resume is not None:

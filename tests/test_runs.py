@@ -62,6 +62,7 @@ def test_non_positive_budget_is_refused(capsys, tmp_path, n):
 # ------------------------------------------------------------------------------------- 3: resume after a kill -9
 
 
+@pytest.mark.slow  # about 30 s: five tiny trainings
 def test_resume_after_kill_9_continues_the_run_in_its_folder(tmp_path):
     """A run killed after its checkpoint at 64 agent-steps, with rows logged up to 128: --resume cuts them, continues
     monitor and evaluations in the same folder, and -n is the run's total."""
@@ -125,6 +126,7 @@ def _train_until_rows(args: list[str], cwd: Path, folder: Path, sig: int) -> sub
     return subprocess.CompletedProcess(process.args, process.returncode, stdout, stderr)
 
 
+@pytest.mark.slow  # about 25 s: three trainings, two of them stopped by a signal
 def test_sigterm_and_sigint_save_the_model_and_exit_143_and_130(tmp_path):
     logs = tmp_path / "logs"
     folder = logs / "ppo" / "battle-8v8_1"
@@ -154,14 +156,14 @@ def test_sigterm_and_sigint_save_the_model_and_exit_143_and_130(tmp_path):
 
 
 def test_only_the_latest_checkpoints_are_kept_by_default(tmp_path):
-    run_script("train.py", *tiny_train_args("ppo", tmp_path / "a", 192, save_freq=32), cwd=tmp_path)
+    run_script("train.py", *tiny_train_args("ppo", tmp_path / "a", 128, save_freq=32), cwd=tmp_path)
     folder = tmp_path / "a" / "ppo" / "battle-8v8_1"
-    assert [steps for steps, _ in zoo.list_checkpoints(folder)] == [128, 160, 192]
+    assert [steps for steps, _ in zoo.list_checkpoints(folder)] == [64, 96, 128]
     assert (folder / "best_model.zip").is_file() and (folder / "battle-8v8.zip").is_file()
     assert not list(folder.glob(".*tmp*"))  # atomic saves leave no temporary file
-    run_script("train.py", *tiny_train_args("ppo", tmp_path / "b", 192, "--keep-checkpoints", "0", save_freq=32),
+    run_script("train.py", *tiny_train_args("ppo", tmp_path / "b", 128, "--keep-checkpoints", "0", save_freq=32),
                cwd=tmp_path)
-    assert len(zoo.list_checkpoints(tmp_path / "b" / "ppo" / "battle-8v8_1")) == 6
+    assert len(zoo.list_checkpoints(tmp_path / "b" / "ppo" / "battle-8v8_1")) == 4
 
 
 # ----------------------------------------------------------------------- 6, 7: damaged zips, another algorithm's zip

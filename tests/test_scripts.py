@@ -106,11 +106,15 @@ def test_train_writes_the_run_folder(runs, algo):
 
 
 def test_train_resumes_with_the_step_count_and_takes_its_own_config(runs, tmp_path):
-    """-i continues from the saved step count; the run's config.yml goes back in through -conf unchanged."""
+    """-i with a zip outside a run folder starts a new run from the saved step count, -n more agent-steps (RL Zoo's
+    meaning; a model of a run folder continues that run instead, see test_runs.py); the run's config.yml goes back in
+    through -conf unchanged."""
     first = runs["folders"]["coolman_ppo"]
+    model = tmp_path / "model.zip"
+    model.write_bytes((first / "battle-8v8.zip").read_bytes())
     run_script(
         "train.py", "--algo", "coolman_ppo", "--env", "battle-8v8", "-conf", str(first / "config.yml"),
-        "-i", str(first / "battle-8v8.zip"), "-n", "64", "--eval-freq", str(EVAL_FREQ), "--eval-episodes", "1",
+        "-i", str(model), "-n", "64", "--eval-freq", str(EVAL_FREQ), "--eval-episodes", "1",
         "--save-freq", "-1", "-f", str(tmp_path / "logs"), "--no-progress", "--verbose", "0", "--num-threads", "1",
         cwd=tmp_path,
     )
@@ -256,7 +260,7 @@ def test_plot_curves_groups_seeds(tmp_path):
         _write_fake_run(logs / "dqn" / f"battle-8v8_{seed + 1}", "dqn", 0, -0.1, seed)
     result = run_script("plot_curves.py", "-f", str(logs), "--by", "algo", "--x-axis", "episodes", "--window", "2",
                         "-o", str(tmp_path / "algo.png"), cwd=tmp_path)
-    assert "6 runs in 2 groups" in result.stdout and (tmp_path / "algo.png").stat().st_size > 0
+    assert "6 seeds (6 runs) in 2 groups" in result.stdout and (tmp_path / "algo.png").stat().st_size > 0
     plot_curves = load_script("plot_curves")
     path = plot_curves.main(["-f", str(logs), "--by", "k", "-o", str(tmp_path / "k.png")])
     assert path.stat().st_size > 0  # CoolMAN K=2 (2 seeds) and K=3 (1 seed); the dqn runs are left out
