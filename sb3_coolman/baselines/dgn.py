@@ -22,6 +22,7 @@ from sb3_coolman.baselines.dgn_buffers import GroupReplayBuffer, GroupReplayBuff
 from sb3_coolman.baselines.dgn_policies import CnnPolicy, DGNPolicy, MlpPolicy
 from sb3_coolman.baselines.exploration import battle_epsilon, check_schedule, finished_battles
 from sb3_coolman.common.precision import PRECISIONS, resolve_precision
+from sb3_coolman.common.save_util import CheckedLoadMixin
 
 SelfDGN = TypeVar("SelfDGN", bound="DGN")
 
@@ -53,7 +54,7 @@ def relation_kl(log_probs: th.Tensor, target_log_probs: th.Tensor, mask: th.Tens
     return (kl * weights).sum() / weights.sum().clamp(min=1.0)
 
 
-class DGN(OffPolicyAlgorithm):
+class DGN(CheckedLoadMixin, OffPolicyAlgorithm):
     """
     DGN (Graph Convolutional Reinforcement Learning for multi-agent cooperation).
 
