@@ -22,19 +22,21 @@ scripts take every frequency in learner agent-steps and convert it with :func:`a
 """
 
 import argparse
-import base64
 import copy
 import importlib
 import inspect
 import json
 import os
 import re
+import warnings
 import zipfile
 from pathlib import Path
 from typing import Any, Callable, Optional, Union
 
 import yaml
+from stable_baselines3.common import utils as sb3_utils
 from stable_baselines3.common.base_class import BaseAlgorithm
+from stable_baselines3.common.save_util import json_to_data
 
 # --------------------------------------------------------------------------------------------------------------------
 # Algorithms
@@ -68,23 +70,6 @@ def get_algo_class(algo: str) -> type[BaseAlgorithm]:
     return getattr(module, class_name)
 
 
-def _deserialize_policy_class(zip_path: Path) -> Optional[type]:
-    """The policy class stored in an SB3 model zip (``None`` when it cannot be read back)."""
-    import cloudpickle  # SB3 serialises classes with cloudpickle
-
-    with zipfile.ZipFile(zip_path) as archive:
-        if "data" not in archive.namelist():
-            raise ValueError(f"{zip_path} is not a Stable-Baselines3 model zip (it has no 'data' entry).")
-        data = json.loads(archive.read("data").decode())
-    entry = data.get("policy_class")
-    if not isinstance(entry, dict) or ":serialized:" not in entry:
-        return None
-    try:
-        return cloudpickle.loads(base64.b64decode(entry[":serialized:"].encode()))
-    except Exception:  # a class from a module that is not installed here
-        return None
-
-
 def algo_of_saved_model(path: Union[str, Path]) -> Optional[str]:
     """
     Which registered algorithm saved a model zip, read from the policy class stored in it.
@@ -96,8 +81,20 @@ def algo_of_saved_model(path: Union[str, Path]) -> Optional[str]:
     :param path: path to the zip.
     :return: the algorithm name, or ``None`` when no registered algorithm matches (or its module is missing).
     """
-    policy_class = _deserialize_policy_class(Path(path))
-    if policy_class is None or not isinstance(policy_class, type):
+    with zipfile.ZipFile(path) as archive:
+        if "data" not in archive.namelist():
+            raise ValueError(f"{path} is not a Stable-Baselines3 model zip (it has no 'data' entry).")
+        entry = json.loads(archive.read("data").decode()).get("policy_class")
+    # SB3's own decoder, on that one entry (the spaces and schedules beside it need not be unpickled to know the
+    # algorithm). It warns and leaves the key out for a class it cannot unpickle, and lets ImportError through for a
+    # class whose module is not installed here: both mean "no registered algorithm".
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        try:
+            policy_class = json_to_data(json.dumps({"policy_class": entry})).get("policy_class")
+        except ImportError:
+            return None
+    if not isinstance(policy_class, type):
         return None
     best_algo, best_distance = None, None
     for algo in ALGOS:
@@ -263,25 +260,22 @@ class StoreDict(argparse.Action):
         setattr(namespace, self.dest, result)
 
 
-def linear_schedule(initial_value: float) -> Callable[[float], float]:
+def linear_schedule(initial_value: float) -> sb3_utils.LinearSchedule:
     """
-    RL Zoo's linear schedule: ``progress_remaining * initial_value`` (from ``initial_value`` down to 0).
+    RL Zoo's linear schedule, ``progress_remaining * initial_value`` (from ``initial_value`` down to 0), as SB3's
+    :class:`~stable_baselines3.common.utils.LinearSchedule`: unlike a closure it pickles by reference and prints as
+    ``LinearSchedule(start=..., end=0.0, end_fraction=1.0)`` in a saved model's data.
 
     :param initial_value: the value at the start of training.
     :return: the schedule.
     """
-    initial_value = float(initial_value)
-
-    def schedule(progress_remaining: float) -> float:
-        return progress_remaining * initial_value
-
-    return schedule
+    return sb3_utils.LinearSchedule(start=float(initial_value), end=0.0, end_fraction=1.0)
 
 
 _SCHEDULE_PATTERN = re.compile(r"^lin_(.+)$")
 
 
-def parse_schedule(key: str, value: Any) -> Union[float, Callable[[float], float]]:
+def parse_schedule(key: str, value: Any) -> Union[float, sb3_utils.LinearSchedule, Callable[[float], float]]:
     """
     :param key: the hyperparameter's name (for the error message).
     :param value: a number, or ``"lin_<initial value>"``.
@@ -513,18 +507,14 @@ def to_yaml_value(value: Any) -> Any:
 
 def get_latest_run_id(algo_folder: Union[str, Path], env_id: str) -> int:
     """
+    SB3's :func:`~stable_baselines3.common.utils.get_latest_run_id` (the one RL Zoo uses) with the project's argument
+    names.
+
     :param algo_folder: ``<log folder>/<algo>``.
     :param env_id: the env id.
     :return: the largest run number of ``<env id>_<run>`` folders there, 0 when there is none.
     """
-    algo_folder = Path(algo_folder)
-    if not algo_folder.is_dir():
-        return 0
-    pattern = re.compile(rf"^{re.escape(env_id)}_(\d+)$")
-    run_ids = [
-        int(match.group(1)) for child in algo_folder.iterdir() if child.is_dir() and (match := pattern.match(child.name))
-    ]
-    return max(run_ids, default=0)
+    return sb3_utils.get_latest_run_id(str(algo_folder), env_id)
 
 
 def new_run_folder(log_folder: Union[str, Path], algo: str, env_id: str) -> Path:
