@@ -1,11 +1,11 @@
 """
-Tests of sb3_coolman.tuning and tuning/tune.py with the embedded (journal file) storage.
+Tests of sb3_coolman.tuning and tuning/tune.py with the embedded (SQLite, with Optuna's heartbeat) storage.
 
 The real objective (CoolmanPPO trained on the battle, evaluated with ``evaluate_battle``) runs in the tests that
 check learning-side behaviour: three tiny trials, a divergence injected into the real training loop, and the YAML
 it writes training through ``examples/train.py``. The tests of the storage machinery (resume, dead-worker retry,
 interrupts) swap only the trainer for :func:`cheap_trainer` (``trainer=`` / ``--trainer``): everything they check
-(study creation and loading, settings check, leases, re-queueing, the stop rule, the summary) is in
+(study creation and loading, settings check, heartbeats, retries, the trial budget, the summary) is in
 :func:`sb3_coolman.tuning.run_study` and runs unchanged, while a trial costs milliseconds instead of seconds.
 """
 
@@ -36,16 +36,7 @@ from sb3_coolman.tuning import (
     write_summary,
 )
 from sb3_coolman.tuning.objective import DivergenceError, merge_policy_kwargs, train_and_evaluate
-from sb3_coolman.tuning.storage import (
-    WORKER_ATTR,
-    WorkerLease,
-    embedded_storage_path,
-    make_retry_callback,
-    make_storage,
-    repair_journal_tail,
-    requeue_orphaned_trials,
-    worker_is_alive,
-)
+from sb3_coolman.tuning.storage import convert_journal, embedded_storage_path, make_storage, sqlite_url
 from sb3_coolman.tuning.study import check_study_settings
 
 REPO_ROOT = Path(__file__).resolve().parent.parent
@@ -168,6 +159,10 @@ def test_bad_settings_are_clear_errors():
         make_storage("postgresql://nobody@127.0.0.1:1/db", "x", heartbeat_interval=10, grace_period=5)
     with pytest.raises(ValueError, match="Unsupported storage URL"):
         make_storage("redis://localhost", "x")
+    with pytest.raises(ValueError, match=r"journal files are no longer a tuning storage.*convert_journal"):
+        make_storage("old/study.journal", "x")
+    with pytest.raises(ValueError, match="max_total_trials"):
+        StudyConfig(study_name="s", run_folder="x", n_trials=1, max_total_trials=0)
 
 
 # ----------------------------------------------------------------------------------------------------------------------
@@ -208,72 +203,31 @@ def test_median_pruner_stops_bad_trials(tmp_path):
 
 def test_resume_keeps_finished_trials_and_reaches_the_total(tmp_path):
     settings = cheap_settings()
-    config = StudyConfig(study_name="resume", run_folder=tmp_path, n_trials=3)
+    config = StudyConfig(study_name="resume", run_folder=tmp_path, n_trials=10, max_total_trials=3)
     first = run_study(settings, config, trainer=cheap_trainer)
+    assert embedded_storage_path(tmp_path).is_file()  # the embedded storage: <run folder>/study.db
     before = [(trial.number, trial.state, trial.value, trial.params) for trial in first.trials]
     assert len(before) == 3
-    # the same command again: nothing to do
+    # the same command again: the cap is reached, nothing to do
     assert len(run_study(settings, config, trainer=cheap_trainer).trials) == 3
-    # a larger total continues the same study
-    config.n_trials = 5
+    # a larger cap continues the same study
+    config.max_total_trials = 5
     second = run_study(settings, config, trainer=cheap_trainer)
     after = [(trial.number, trial.state, trial.value, trial.params) for trial in second.trials]
     assert after[:3] == before and n_finished(second) == 5
     # the resumed sampler does not replay the first run's random startup points
     assert after[3][3] != before[0][3]
+    # without a cap, --n-trials is per worker (as in rl_zoo3): each run adds that many
+    config.max_total_trials, config.n_trials = None, 2
+    assert n_finished(run_study(settings, config, trainer=cheap_trainer)) == 7
     # resuming under another budget is refused: its trials would not be comparable
     with pytest.raises(ValueError, match="n_timesteps: study has 1024, this run 2048"):
         run_study(cheap_settings(n_timesteps=2048), config, trainer=cheap_trainer)
 
 
-def die(lease):
-    """What the kernel does when a worker process dies: its lock goes, its lease file stays."""
-    fd, lease._fd = lease._fd, None
-    os.close(fd)
-
-
-def test_stale_running_trial_of_a_dead_worker_is_requeued(tmp_path):
-    """What SIGKILL leaves behind, built by hand: a RUNNING trial tagged by a worker whose lease nobody holds."""
-    settings = cheap_settings()
-    config = StudyConfig(study_name="stale", run_folder=tmp_path, n_trials=3)
-    study = run_study(settings, config, trainer=cheap_trainer)
-    journal = embedded_storage_path(tmp_path)
-    dead = WorkerLease(journal).acquire()
-    orphan = study.ask()
-    orphan_params = sample_coolman_params(orphan)
-    orphan.set_user_attr(WORKER_ATTR, dead.token)
-    die(dead)
-    alive = WorkerLease(journal).acquire()  # a live worker's RUNNING trial must be left alone
-    live_trial = study.ask()
-    live_trial.set_user_attr(WORKER_ATTR, alive.token)
-    assert worker_is_alive(journal, dead.token) is False and worker_is_alive(journal, alive.token) is True
-
-    requeued = requeue_orphaned_trials(study, journal, make_retry_callback(3))
-    assert requeued == [orphan.number]
-    assert study.trials[orphan.number].state == TrialState.FAIL
-    assert study.trials[live_trial.number].state == TrialState.RUNNING
-    retry = study.trials[-1]
-    assert retry.state == TrialState.WAITING and retry.system_attrs["failed_trial"] == orphan.number
-    assert not (journal.parent / "study.journal.workers" / f"{dead.token}.lock").exists()
-    die(alive)
-
-    # the next run fails the (now dead) live worker's trial too, runs both retries first, and reaches the total
-    config.n_trials = 5
-    resumed = run_study(settings, config, trainer=cheap_trainer)
-    assert n_finished(resumed) == 5 and TrialState.RUNNING not in states(resumed)
-    retries = {trial.system_attrs.get("failed_trial"): trial for trial in resumed.trials}
-    assert retries[orphan.number].state == TrialState.COMPLETE
-    assert retries[orphan.number].params == {
-        "k_neighbors": orphan_params["policy_kwargs"]["k_neighbors"],
-        "clip_range": orphan_params["clip_range"],
-        "learning_rate": orphan_params["learning_rate"],
-    }
-    assert retries[live_trial.number].state == TrialState.COMPLETE
-
-
 def test_keyboard_interrupt_requeues_the_running_trial(tmp_path, monkeypatch):
     settings = cheap_settings()
-    config = StudyConfig(study_name="interrupt", run_folder=tmp_path, n_trials=4)
+    config = StudyConfig(study_name="interrupt", run_folder=tmp_path, n_trials=10, max_total_trials=4)
     monkeypatch.setenv("CHEAP_INTERRUPT_TRIAL", "2")
     with pytest.raises(KeyboardInterrupt):
         run_study(settings, config, trainer=cheap_trainer)
@@ -283,22 +237,52 @@ def test_keyboard_interrupt_requeues_the_running_trial(tmp_path, monkeypatch):
     monkeypatch.delenv("CHEAP_INTERRUPT_TRIAL")
     resumed = run_study(settings, config, trainer=cheap_trainer)
     assert n_finished(resumed) == 4 and resumed.trials[3].state == TrialState.COMPLETE
-    assert not list((tmp_path / "study.journal.workers").iterdir())  # leases released
 
 
-def test_journal_line_cut_by_a_crash_is_repaired(tmp_path):
-    settings = cheap_settings()
-    config = StudyConfig(study_name="cut", run_folder=tmp_path, n_trials=2)
-    run_study(settings, config, trainer=cheap_trainer)
-    journal = embedded_storage_path(tmp_path)
-    intact = journal.read_bytes()
-    with open(journal, "ab") as file:
-        file.write(b'{"op_code": 5, "worker_id": "x", "trial_id": 0, "par')  # a write cut short
-    with pytest.warns(UserWarning, match="cut short by a crash"):
-        assert repair_journal_tail(journal)
-    assert journal.read_bytes() == intact
-    config.n_trials = 3
-    assert n_finished(run_study(settings, config, trainer=cheap_trainer)) == 3
+def _journal_study(path, name="old", n_complete=2):
+    """A study as earlier versions left it in study.journal: finished trials, and one RUNNING of a killed worker."""
+    journal = optuna.storages.JournalStorage(optuna.storages.journal.JournalFileBackend(str(path)))
+    study = optuna.create_study(study_name=name, storage=journal, direction="maximize",
+                                sampler=optuna.samplers.RandomSampler(seed=0))
+    check_study_settings(study, cheap_settings())
+    for _ in range(n_complete):
+        trial = study.ask()
+        study.tell(trial, sum(sample_coolman_params(trial)["policy_kwargs"].values()))
+    orphan = study.ask()
+    sample_coolman_params(orphan)
+    orphan.set_user_attr("worker", "dead-worker-token")
+    return [(trial.number, trial.state, trial.value, trial.params) for trial in study.trials]
+
+
+def test_journal_study_is_converted_on_first_use(tmp_path):
+    """A run folder of an earlier version (study.journal) resumes: nothing lost, the killed worker's trial retried."""
+    before = _journal_study(tmp_path / "study.journal")
+    config = StudyConfig(study_name="old", run_folder=tmp_path, n_trials=10, max_total_trials=4, pruner="none")
+    study = run_study(cheap_settings(), config, trainer=cheap_trainer)
+    assert (tmp_path / "study.journal.converted").is_file() and not (tmp_path / "study.journal").exists()
+    for number, state, value, params in before[:2]:
+        assert (study.trials[number].state, study.trials[number].value, study.trials[number].params) == (state, value, params)
+    assert study.trials[2].state == TrialState.FAIL  # RUNNING in the journal: its worker is gone
+    retry = next(trial for trial in study.trials if trial.system_attrs.get("failed_trial") == 2)
+    assert retry.state == TrialState.COMPLETE and retry.params == before[2][3]
+    assert n_finished(study) == 4 and TrialState.RUNNING not in states(study)
+    # the next start finds only study.db
+    assert len(run_study(cheap_settings(), config, trainer=cheap_trainer).trials) == len(study.trials)
+
+
+def test_journal_and_database_that_disagree_are_left_alone(tmp_path):
+    _journal_study(tmp_path / "study.journal", n_complete=3)
+    convert_journal(tmp_path / "study.journal", tmp_path / "copy.db")
+    _journal_study(tmp_path / "other.journal", n_complete=1)
+    convert_journal(tmp_path / "other.journal", tmp_path / "study.db")  # fewer trials of "old" than the journal
+    journal_bytes, database_bytes = (tmp_path / "study.journal").read_bytes(), (tmp_path / "study.db").read_bytes()
+    with pytest.raises(RuntimeError, match=r"holds both study.journal and study.db.*\['old'\].*Nothing was changed"):
+        make_storage(None, tmp_path)
+    assert (tmp_path / "study.journal").read_bytes() == journal_bytes
+    assert (tmp_path / "study.db").read_bytes() == database_bytes
+    # an explicit conversion gives the journal's study in full
+    copy_study = optuna.load_study(study_name="old", storage=sqlite_url(tmp_path / "copy.db"))
+    assert [trial.state for trial in copy_study.trials] == [TrialState.COMPLETE] * 3 + [TrialState.FAIL, TrialState.WAITING]
 
 
 def _run_cli(args, env_extra=None, **kwargs):
@@ -307,18 +291,20 @@ def _run_cli(args, env_extra=None, **kwargs):
                             stderr=subprocess.STDOUT, text=True, **kwargs)
 
 
-def _cheap_cli_args(log_folder, n_trials):
+def _cheap_cli_args(log_folder, n_trials, study_name="killed"):
+    # heartbeats every second, a worker is dead after 3 s of silence (defaults: 60 s and 120 s)
     return ["--n-trials", str(n_trials), "-n", "1024", "--n-evaluations", "2", "--eval-episodes", "1", "-f",
-            str(log_folder), "--study-name", "killed", "--trainer", f"{Path(__file__)}:cheap_trainer",
-            "-params", "n_envs:1", "n_steps:16", "batch_size:64", "--env-kwargs", "opponent:scripted"]
+            str(log_folder), "--study-name", study_name, "--trainer", f"{Path(__file__)}:cheap_trainer",
+            "-params", "n_envs:1", "n_steps:16", "batch_size:64", "--env-kwargs", "opponent:scripted",
+            "--heartbeat-interval", "1", "--grace-period", "3"]
 
 
 def test_cli_killed_mid_trial_then_rerun_retries_it(tmp_path):
-    """SIGKILL through the real command line: the rerun re-queues the killed trial at once (no grace period)."""
+    """SIGKILL through the real command line: the heartbeat fails the killed trial, the rerun retries it."""
     args = _cheap_cli_args(tmp_path, n_trials=4)
     run_folder = tmp_path / "tuning" / "killed"
     process = _run_cli(args, {"CHEAP_TRIAL_SECONDS": "1.5"})
-    journal = run_folder / "study.journal"
+    database = run_folder / "study.db"
     killed_number, finished_before = None, None
     deadline = time.monotonic() + 90
     try:
@@ -326,10 +312,12 @@ def test_cli_killed_mid_trial_then_rerun_retries_it(tmp_path):
             time.sleep(0.3)
             if process.poll() is not None:
                 pytest.fail(f"tune.py ended before it could be killed:\n{process.stdout.read()}")
-            if not journal.exists():
+            if not database.exists():
                 continue
-            study = optuna.load_study(study_name="killed", storage=make_storage(None, run_folder))
-            trials = study.get_trials(deepcopy=False)
+            try:
+                trials = optuna.load_study(study_name="killed", storage=sqlite_url(database)).get_trials(deepcopy=False)
+            except KeyError:  # the study is not created yet
+                continue
             running = [t for t in trials if t.state == TrialState.RUNNING and t.user_attrs.get("worker_pid") == process.pid]
             done = [t for t in trials if t.state == TrialState.COMPLETE]
             if running and done:
@@ -342,22 +330,41 @@ def test_cli_killed_mid_trial_then_rerun_retries_it(tmp_path):
             process.kill()
             process.wait(10)
     assert killed_number is not None, "no trial was seen running in time"
-    study = optuna.load_study(study_name="killed", storage=make_storage(None, run_folder))
+    study = optuna.load_study(study_name="killed", storage=sqlite_url(database))
     assert study.trials[killed_number].state == TrialState.RUNNING  # what a killed worker leaves
 
-    rerun = _run_cli(args, {"CHEAP_TRIAL_SECONDS": "0"})
+    # the rerun runs its own 2 trials, then waits for the killed one until its heartbeat is 3 s old, and retries it
+    rerun = _run_cli(_cheap_cli_args(tmp_path, n_trials=2), {"CHEAP_TRIAL_SECONDS": "0"})
     output, _ = rerun.communicate(timeout=120)
     assert rerun.returncode == 0, output
-    assert f"Re-queued trials [{killed_number}]" in output
-    study = optuna.load_study(study_name="killed", storage=make_storage(None, run_folder))
+    assert f"Trial {killed_number} of study 'killed' failed: no heartbeat" in output, output
+    study = optuna.load_study(study_name="killed", storage=sqlite_url(database))
     assert study.trials[killed_number].state == TrialState.FAIL
-    assert TrialState.RUNNING not in states(study) and n_finished(study) == 4
-    retry = next(t for t in study.trials if t.system_attrs.get("failed_trial") == killed_number)
-    assert retry.state == TrialState.COMPLETE and retry.params == study.trials[killed_number].params
+    assert TrialState.RUNNING not in states(study) and TrialState.WAITING not in states(study)
+    retries = [t for t in study.trials if t.system_attrs.get("failed_trial") == killed_number]
+    assert len(retries) == 1 and retries[0].state == TrialState.COMPLETE
+    assert retries[0].params == study.trials[killed_number].params
+    assert retries[0].user_attrs["worker_pid"] == rerun.pid
+    assert n_finished(study) == len(finished_before) + 2 + 1
     for number, value, params in finished_before:  # finished trials are never lost
         assert study.trials[number].value == value and study.trials[number].params == params
     for name in ("trials.csv", "trials.md", "best_hyperparams.yml", "param_importances.png"):
         assert (run_folder / name).is_file(), name
+
+
+def test_cli_two_workers_share_the_embedded_study(tmp_path):
+    """Two local workers on one study.db (SQLite serialises their writes): the study-wide cap holds over both."""
+    barrier = tmp_path / "barrier"
+    barrier.mkdir()
+    args = [*_cheap_cli_args(tmp_path, n_trials=10, study_name="shared"), "--max-total-trials", "4"]
+    env = {"CHEAP_TRIAL_SECONDS": "0.4", "CHEAP_BARRIER_DIR": str(barrier), "CHEAP_BARRIER_COUNT": "2"}
+    workers = [_run_cli(args, env) for _ in range(2)]
+    outputs = [worker.communicate(timeout=120)[0] for worker in workers]
+    for worker, output in zip(workers, outputs):
+        assert worker.returncode == 0, output
+    study = optuna.load_study(study_name="shared", storage=sqlite_url(tmp_path / "tuning" / "shared" / "study.db"))
+    assert 4 <= n_finished(study) <= 5 and set(states(study)) <= {TrialState.COMPLETE, TrialState.PRUNED}
+    assert {trial.user_attrs["worker_pid"] for trial in study.trials} == {worker.pid for worker in workers}
 
 
 def _load_tune_module():
@@ -374,7 +381,10 @@ def test_cli_rejects_bad_input(tmp_path, capsys):
     assert exit_info.value.code == 2 and "unknown env id 'battle-3v3'" in capsys.readouterr().err
     with pytest.raises(SystemExit):
         tune.cli(["--storage", "redis://localhost", "-f", str(tmp_path)])
-    assert "expected postgresql://" in capsys.readouterr().err
+    assert "expected an SQLAlchemy URL such as postgresql://" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        tune.cli(["--storage", "logs/tuning/x/study.journal", "-f", str(tmp_path)])
+    assert "convert_journal(" in capsys.readouterr().err
     # errors found past argparse (here: a budget too small for one rollout) are one line and status 2, too
     status = tune.cli(["-n", "64", "--n-trials", "1", "-f", str(tmp_path), "--trainer", f"{Path(__file__)}:cheap_trainer"])
     assert status == 2 and "raise --n-timesteps" in capsys.readouterr().err

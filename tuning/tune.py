@@ -2,19 +2,19 @@
 Tune CoolmanPPO on the battle with Optuna: the neighbourhood size K, the clip range and the learning rate (and, with
 ``--search-space full``, the number of heat channels, the diffusion time, ``n_steps`` and ``ent_coef``).
 
-    # one machine, embedded storage (logs/tuning/<study>/study.journal); rerun the same command to resume
-    python tuning/tune.py --env battle-8v8 --n-trials 50 --n-timesteps 200000 --n-evaluations 4 --eval-episodes 5
+    # one machine, embedded storage (logs/tuning/<study>/study.db); rerun the same command to resume up to 50 trials
+    python tuning/tune.py --env battle-8v8 --max-total-trials 50 --n-timesteps 200000 --n-evaluations 4 --eval-episodes 5
 
-    # any number of workers, on any number of machines, sharing one study through PostgreSQL
-    python tuning/tune.py --env battle-8v8 --n-trials 200 --n-timesteps 200000 \\
+    # any number of workers, on any number of machines, sharing one study of 200 trials through PostgreSQL
+    python tuning/tune.py --env battle-8v8 --max-total-trials 200 --n-timesteps 200000 \\
         --storage postgresql://user:password@db-host:5432/optuna --study-name coolman-k-clip-lr
 
 Each trial trains for ``--n-timesteps`` learner agent-steps, from the base hyperparameters
 (``examples/hyperparams/coolman_ppo.yml`` or ``-conf FILE``) with the sampled values merged in, and is evaluated
 ``--n-evaluations`` times (the paper's mean reward per agent and step over ``--eval-episodes`` battles, greedy
 actions, no respawn, against the env id's opponent; the same battles for every trial); the median pruner stops bad
-trials after a third of their evaluations, and a diverging trial is pruned. ``--n-trials`` is the study's total of
-finished (complete or pruned) trials, over all workers and runs.
+trials after a third of their evaluations, and a diverging trial is pruned. As in RL Zoo, ``--n-trials`` is what this
+worker runs, and ``--max-total-trials`` caps the study over all workers and runs (finished, running and queued trials).
 
 The run folder ``<log folder>/tuning/<study name>/`` receives the embedded storage, ``trials.csv``, ``trials.md``,
 ``param_importances.png``, ``optimization_history.png`` and ``best_hyperparams.yml``, which trains as is:
@@ -34,7 +34,7 @@ from typing import Any, Callable, Optional
 from sb3_coolman import zoo
 from sb3_coolman.tuning.objective import DEFAULT_ALGO, ObjectiveSettings
 from sb3_coolman.tuning.samplers import OPTIONAL_PARAMS, SEARCH_SPACES
-from sb3_coolman.tuning.storage import is_rdb_url
+from sb3_coolman.tuning.storage import is_rdb_url, journal_storage_error, storage_url
 
 REPO_ROOT = Path(__file__).resolve().parent.parent
 DEFAULT_CONF = REPO_ROOT / "examples" / "hyperparams" / f"{DEFAULT_ALGO}.yml"
@@ -43,15 +43,19 @@ DEFAULT_CONF = REPO_ROOT / "examples" / "hyperparams" / f"{DEFAULT_ALGO}.yml"
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--env", default="battle-8v8", help=f"env id, one of {sorted(zoo.ENV_IDS)} (default: battle-8v8)")
-    parser.add_argument("--n-trials", type=int, default=50, help="total finished trials the study should hold (default: 50)")
+    parser.add_argument("--n-trials", type=int, default=50,
+                        help="trials this worker runs, as in rl_zoo3 (default: 50); see --max-total-trials")
+    parser.add_argument("--max-total-trials", type=int, default=None,
+                        help="study-wide cap over all workers and runs: no trial starts once the study holds this many "
+                             "finished, running or queued trials (default: none); rerunning the command resumes up to it")
     parser.add_argument("-n", "--n-timesteps", type=int, default=100_000,
                         help="learner agent-steps per trial (default: 100000)")
     parser.add_argument("--n-evaluations", type=int, default=4, help="evaluations per trial, reported to the pruner")
     parser.add_argument("--eval-episodes", type=int, default=5, help="battles per evaluation (default: 5)")
     parser.add_argument("--eval-stochastic", action="store_true", help="sample actions during evaluation")
     parser.add_argument("--storage", default=None,
-                        help="postgresql://user:password@host:port/db (shared, with heartbeats), or a journal file "
-                             "path; default: the embedded journal <run folder>/study.journal")
+                        help="postgresql://user:password@host:port/db for workers on several machines (any SQLAlchemy "
+                             "URL); default: the embedded SQLite file <run folder>/study.db")
     parser.add_argument("--study-name", default=None,
                         help="study name (default: <algo>-<env>-<search space>-<n timesteps>, the same for the same command)")
     parser.add_argument("-f", "--log-folder", default=str(zoo.default_log_folder()),
@@ -74,14 +78,16 @@ def build_parser() -> argparse.ArgumentParser:
                         help="override base hyperparameters, key:value (e.g. n_envs:2 n_steps:64 batch_size:256)")
     parser.add_argument("--env-kwargs", nargs="+", action=zoo.StoreDict, default={},
                         help="override battle arguments, key:value (e.g. opponent:scripted max_cycles:200)")
-    parser.add_argument("--heartbeat-interval", type=int, default=60, help="RDB storages: seconds between heartbeats")
+    parser.add_argument("--heartbeat-interval", type=int, default=60,
+                        help="seconds between two heartbeats of a running trial (default: 60)")
     parser.add_argument("--grace-period", type=int, default=120,
-                        help="RDB storages: seconds without heartbeat before a trial's worker counts as dead")
+                        help="seconds without heartbeat before a trial's worker counts as dead and the trial is "
+                             "retried (default: 120, two missed heartbeats)")
     parser.add_argument("--max-retry", type=int, default=3,
                         help="re-queue a dead or interrupted worker's trial at most this many times; negative: no limit")
     parser.add_argument("--timeout", type=float, default=None, help="stop starting trials after this many seconds")
     parser.add_argument("--no-wait", action="store_true",
-                        help="once the total is reached, return without waiting for trials running on other workers")
+                        help="return when done, without waiting for the trials running on other workers")
     parser.add_argument("--poll-interval", type=float, default=None, help=argparse.SUPPRESS)
     parser.add_argument("--device", default="auto", help="torch device for the trials' models (default: auto)")
     parser.add_argument("--num-threads", type=int, default=None, help="torch threads per worker (default: torch's)")
@@ -129,8 +135,10 @@ def main(argv: Optional[list[str]] = None) -> int:
     args = parser.parse_args(argv)
     if args.env not in zoo.ENV_IDS:
         parser.error(f"unknown env id {args.env!r}; choose one of {sorted(zoo.ENV_IDS)}")
-    if args.storage is not None and "://" in args.storage and not is_rdb_url(args.storage):
-        parser.error(f"--storage {args.storage!r}: expected postgresql://user:password@host:port/db or a file path")
+    if args.storage is not None and "://" not in args.storage:
+        parser.error(journal_storage_error(args.storage))
+    if args.storage is not None and not is_rdb_url(args.storage):
+        parser.error(f"--storage {args.storage!r}: expected an SQLAlchemy URL such as postgresql://user:password@host:port/db")
 
     # Matplotlib only writes PNG files here: no display needed.
     os.environ.setdefault("MPLBACKEND", "Agg")
@@ -165,6 +173,7 @@ def main(argv: Optional[list[str]] = None) -> int:
         study_name=study_name,
         run_folder=Path(args.log_folder) / "tuning" / study_name,
         n_trials=args.n_trials,
+        max_total_trials=args.max_total_trials,
         storage=args.storage,
         sampler=args.sampler,
         pruner=args.pruner,
@@ -179,7 +188,7 @@ def main(argv: Optional[list[str]] = None) -> int:
     )
     trainer = load_callable(args.trainer) if args.trainer else None
     objective = CoolmanObjective(settings, trainer=trainer)
-    where = args.storage if is_rdb_url(args.storage) else (args.storage or config.run_folder / "study.journal")
+    where = storage_url(args.storage, config.run_folder)
     print(f"Study {study_name!r} in {where}; base hyperparameters from {source}; run folder {config.run_folder}")
 
     status = 0
@@ -196,7 +205,8 @@ def main(argv: Optional[list[str]] = None) -> int:
             study = create_or_load_study(config, settings)
     written = write_summary(study, objective, config.run_folder)
     finished = sum(trial.state.name in ("COMPLETE", "PRUNED") for trial in study.get_trials(deepcopy=False))
-    print(f"{finished}/{args.n_trials} finished trials in study {study_name!r}")
+    cap = "" if args.max_total_trials is None else f" (cap: {args.max_total_trials})"
+    print(f"{finished} finished trials in study {study_name!r}{cap}")
     for name, value in written.items():
         print(f"  {name}: {value}")
     if isinstance(written.get("best_hyperparams"), Path):

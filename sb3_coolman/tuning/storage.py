@@ -1,37 +1,40 @@
 """
-Where a study lives, and how trials of dead workers are failed and retried.
+Where a study lives, and how the trials of dead workers are failed and retried.
 
-Two kinds of storage, picked by :func:`make_storage`:
+One mechanism for every storage, Optuna's own: :class:`~optuna.storages.RDBStorage` with ``heartbeat_interval``,
+``grace_period`` and :class:`~optuna.storages.RetryHeartbeatStaleTrialCallback`, built by :func:`make_storage`:
 
-- **Embedded** (no ``--storage`` flag, or a file path): Optuna's :class:`~optuna.storages.JournalStorage` on a
-  :class:`~optuna.storages.journal.JournalFileBackend`, one file ``study.journal`` in the run folder. Chosen over
-  SQLite because (1) it is an append-only log of JSON lines, fsync'ed per write, so an interrupted run cannot corrupt
-  the finished trials, and a line cut by a crash is repaired here (:func:`repair_journal_tail`); (2) several local
-  processes may share it safely (a lock file serialises appends), where SQLite through SQLAlchemy gives "database is
-  locked" errors under concurrent writers and Optuna advises against it for parallel runs; (3) it works on network
-  file systems whose ``fcntl`` locks are broken (SQLite's FAQ); (4) there is no schema to migrate between Optuna
-  versions; (5) ``optuna-dashboard study.journal`` reads it directly. Its one lack is heartbeats, made up for below.
-- **RDB** (``--storage postgresql://...``, or any SQLAlchemy URL): :class:`~optuna.storages.RDBStorage` with
-  ``heartbeat_interval`` / ``grace_period`` and :class:`~optuna.storages.RetryHeartbeatStaleTrialCallback`. Every
-  worker records a heartbeat for its running trial; before each new trial Optuna fails the trials whose heartbeat is
-  older than ``grace_period`` and the callback re-queues them (same parameters, ``WAITING``), so any number of
-  workers on any number of machines share one study and a killed worker's trial is retried, never left ``RUNNING``.
+- **Embedded** (no ``--storage``): SQLite, one file ``study.db`` in the run folder (``sqlite:///<run folder>/study.db``).
+- **Shared** (``--storage postgresql://user:password@host:port/db``, or any SQLAlchemy URL): the same code path on a
+  server that any number of workers on any number of machines reach.
 
-Journal storages have no heartbeat, so a worker instead holds a *lease*: an exclusive ``flock`` on
-``<journal>.workers/<token>.lock`` for as long as the process lives, and tags each trial it runs with that token
-(user attribute ``worker``). The kernel drops the lock when the process dies, however it dies (``SIGKILL``
-included), so when a later run starts, a ``RUNNING`` trial whose worker's lock can be taken was left behind by a dead
-run of this study: :func:`requeue_orphaned_trials` fails it and re-queues its parameters through the same retry
-callback as the RDB path. Unlike a heartbeat this needs no grace period: a restart re-queues at once, and a live
-worker (its lock held) is never mistaken for a dead one.
+Every worker records a heartbeat for its running trial every ``heartbeat_interval`` seconds (a thread that Optuna's
+``optimize`` runs beside the objective). Before each new trial, Optuna fails the ``RUNNING`` trials whose last
+heartbeat is older than ``grace_period``, and the callback queues each again with the same parameters (a ``WAITING``
+trial, which the next ``ask`` of any worker takes first, at most ``max_retry`` times). So a worker killed however it
+dies (``SIGKILL``, out of memory, power loss) leaves no trial ``RUNNING`` for good: the trial is failed and retried
+once its heartbeat is ``grace_period`` seconds old.
+
+Defaults: a heartbeat every 60 s, a worker dead after 120 s of silence (Optuna's own rule, twice the interval). A
+retry that starts two minutes late costs little next to trials of minutes to hours, while a live worker taken for
+dead costs a whole trial run twice (its result is then refused); on a busy machine a heartbeat may come late (a
+stalled thread, an SQLite write waiting for the lock), so one missed beat must not be fatal. This replaces the
+former journal storage's worker leases, which re-queued a killed worker's trial at the very next start: now the
+retry comes at the first trial start (or wait, see :func:`sb3_coolman.tuning.run_study`) after the grace period.
+
+Why SQLite rather than the journal file of earlier versions: Optuna 5.1's :class:`~optuna.storages.JournalStorage`
+has no heartbeat, and making up for it took file leases and journal repairs by hand; SQLite gives the same guarantee
+through the code path PostgreSQL uses, and ``optuna-dashboard sqlite:///...`` reads it. SQLite serialises writers,
+so a few workers may share one file on a local disk (each waits up to :data:`SQLITE_BUSY_TIMEOUT` seconds for the
+lock); many workers, several machines or a network file system call for PostgreSQL. A run folder that still holds a
+``study.journal`` is converted on first use (:func:`convert_journal`): nothing of it is lost, and the journal is kept
+as ``study.journal.converted``.
 """
 
 import copy
-import errno
-import fcntl
+import importlib.util
 import os
 import random
-import socket
 import time
 import uuid
 import warnings
@@ -39,13 +42,17 @@ from pathlib import Path
 from typing import Optional, Union
 
 import optuna
-from optuna.storages import BaseStorage, JournalStorage, RDBStorage, RetryHeartbeatStaleTrialCallback
-from optuna.storages.journal import JournalFileBackend, JournalFileSymlinkLock
+from optuna.storages import JournalStorage, RDBStorage, RetryHeartbeatStaleTrialCallback
+from optuna.storages.journal import JournalFileBackend
 from optuna.trial import FrozenTrial, TrialState
 
-#: File name of the embedded storage inside the run folder.
-EMBEDDED_STORAGE_NAME = "study.journal"
-#: Trial user attribute holding the lease token of the worker that runs (or ran) the trial.
+#: File name of the embedded SQLite storage inside the run folder.
+EMBEDDED_STORAGE_NAME = "study.db"
+#: File name of the journal storage of earlier versions, converted on first use.
+LEGACY_JOURNAL_NAME = "study.journal"
+#: Seconds an SQLite connection waits for another worker's write lock before "database is locked".
+SQLITE_BUSY_TIMEOUT = 60.0
+#: Trial user attribute holding the token of the worker that runs (or ran) the trial.
 WORKER_ATTR = "worker"
 #: Trial user attribute holding the host name of that worker (for people reading the trials table).
 WORKER_HOST_ATTR = "worker_host"
@@ -77,8 +84,6 @@ def normalize_rdb_url(url: str) -> str:
         first); other URLs unchanged.
     :raises ImportError: for PostgreSQL without any driver (the message says what to install).
     """
-    import importlib.util
-
     scheme, rest = url.split("://", 1)
     if scheme.lower() not in ("postgresql", "postgres"):
         return url
@@ -91,24 +96,67 @@ def normalize_rdb_url(url: str) -> str:
     )
 
 
+def sqlite_url(path: Union[str, Path]) -> str:
+    """
+    :param path: an SQLite database file.
+    :return: its SQLAlchemy URL, ``sqlite:///<absolute path>`` (what ``optuna-dashboard`` takes).
+    """
+    return f"sqlite:///{Path(path).resolve()}"
+
+
 def embedded_storage_path(run_folder: Union[str, Path]) -> Path:
     """
     :param run_folder: the study's run folder.
-    :return: the path of its embedded journal file.
+    :return: the path of its embedded SQLite file.
     """
     return Path(run_folder) / EMBEDDED_STORAGE_NAME
 
 
-def make_retry_callback(max_retry: Optional[int]) -> RetryHeartbeatStaleTrialCallback:
+def storage_url(storage: Optional[str], run_folder: Union[str, Path]) -> str:
     """
-    :param max_retry: how many times a trial of a dead worker is re-queued (``None``: without limit).
-    :return: the callback shared by the heartbeat path and the lease path.
+    :param storage: ``None`` for the embedded storage, or an SQLAlchemy URL.
+    :param run_folder: the run folder.
+    :return: the URL of the storage that :func:`make_storage` connects to (for messages and ``optuna-dashboard``).
+    """
+    return sqlite_url(embedded_storage_path(run_folder)) if storage is None else storage
+
+
+class _AnnouncedRetry(RetryHeartbeatStaleTrialCallback):
+    """:class:`~optuna.storages.RetryHeartbeatStaleTrialCallback` that says which trial it failed and retried."""
+
+    def __call__(self, study: optuna.Study, trial: FrozenTrial) -> None:
+        super().__call__(study, trial)
+        retried = self._max_retry is None or len(trial.system_attrs.get("retry_history", [])) < self._max_retry
+        outcome = "queued again with the same parameters" if retried else f"not retried (max_retry={self._max_retry})"
+        print(f"Trial {trial.number} of study {study.study_name!r} failed: no heartbeat, its worker is gone; {outcome}.")
+
+
+def make_retry_callback(max_retry: Optional[int], announce: bool = False) -> RetryHeartbeatStaleTrialCallback:
+    """
+    :param max_retry: how many times a trial of a dead worker is queued again (``None``: without limit).
+    :param announce: print a line for each trial failed and retried (the heartbeat's retries happen inside Optuna's
+        ``optimize``, where nothing else would tell).
+    :return: the callback that the heartbeat calls for a dead worker's trial, also used for interrupted trials.
     """
     if max_retry is not None and max_retry < 0:
         raise ValueError(f"max_retry must be non-negative or None, got {max_retry}.")
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", optuna.exceptions.ExperimentalWarning)
-        return RetryHeartbeatStaleTrialCallback(max_retry=max_retry)
+        return (_AnnouncedRetry if announce else RetryHeartbeatStaleTrialCallback)(max_retry=max_retry)
+
+
+def journal_storage_error(path: Union[str, Path]) -> str:
+    """
+    :param path: a journal file given as a storage.
+    :return: the message that says how to convert it (journal files are no longer a storage here).
+    """
+    database = Path(path).with_suffix(".db")
+    return (
+        f"{path}: journal files are no longer a tuning storage (SQLite with Optuna's heartbeat replaced them). "
+        f"Convert it once, nothing is lost: python -c \"from sb3_coolman.tuning.storage import convert_journal; "
+        f"convert_journal('{path}', '{database}')\", then pass --storage {sqlite_url(database)}; or move it to "
+        f"<run folder>/{LEGACY_JOURNAL_NAME}, which is converted on first use."
+    )
 
 
 def make_storage(
@@ -117,50 +165,66 @@ def make_storage(
     heartbeat_interval: int = 60,
     grace_period: Optional[int] = 120,
     max_retry: Optional[int] = 3,
-) -> BaseStorage:
+) -> RDBStorage:
     """
-    Build the study's storage.
+    Build the study's storage, with heartbeats and retries of dead workers' trials.
 
-    :param storage: ``None`` for the embedded journal in ``run_folder``; an SQLAlchemy URL
-        (``postgresql://user:password@host:port/database``, ``sqlite:///path.db``) for an RDB with heartbeats; any
-        other string is the path of a journal file.
-    :param run_folder: the run folder (holds the embedded journal).
-    :param heartbeat_interval: seconds between two heartbeats of a running trial (RDB only).
-    :param grace_period: seconds without a heartbeat after which a running trial counts as dead (RDB only); Optuna's
-        default, ``None``, means ``2 * heartbeat_interval``.
-    :param max_retry: how many times a dead worker's trial is re-queued (``None``: without limit).
+    :param storage: ``None`` for the embedded SQLite file ``<run_folder>/study.db`` (a ``study.journal`` of earlier
+        versions there is converted first); or an SQLAlchemy URL (``postgresql://user:password@host:port/database``,
+        ``sqlite:///path.db``).
+    :param run_folder: the run folder (holds the embedded storage).
+    :param heartbeat_interval: seconds between two heartbeats of a running trial.
+    :param grace_period: seconds without a heartbeat after which a running trial counts as dead; ``None`` means
+        Optuna's default, ``2 * heartbeat_interval``.
+    :param max_retry: how many times a dead worker's trial is queued again (``None``: without limit).
     :return: the storage.
+    :raises ValueError: for a URL that is not an RDB, a journal file path (the message says how to convert it), or a
+        grace period that does not exceed the heartbeat interval.
     """
-    if is_rdb_url(storage):
-        if heartbeat_interval <= 0:
-            raise ValueError(f"heartbeat_interval must be a positive number of seconds, got {heartbeat_interval}.")
-        if grace_period is not None and grace_period <= heartbeat_interval:
-            raise ValueError(
-                f"grace_period ({grace_period} s) must exceed heartbeat_interval ({heartbeat_interval} s), or every "
-                "live trial would look dead between two heartbeats."
-            )
-        return _connect_rdb(normalize_rdb_url(storage), heartbeat_interval, grace_period, max_retry)
-    if storage is not None and "://" in storage:
+    if storage is not None and not is_rdb_url(storage):
+        if "://" not in storage:
+            raise ValueError(journal_storage_error(storage))
         raise ValueError(
-            f"Unsupported storage URL {storage!r}: pass an SQLAlchemy URL such as postgresql://user@host:5432/db, "
-            "a journal file path, or nothing for the embedded journal in the run folder."
+            f"Unsupported storage URL {storage!r}: pass an SQLAlchemy URL such as postgresql://user@host:5432/db, or "
+            "nothing for the embedded SQLite file in the run folder."
         )
-    path = embedded_storage_path(run_folder) if storage is None else Path(storage)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    repair_journal_tail(path)
-    return JournalStorage(JournalFileBackend(str(path)))
+    if heartbeat_interval <= 0:
+        raise ValueError(f"heartbeat_interval must be a positive number of seconds, got {heartbeat_interval}.")
+    if grace_period is not None and grace_period <= heartbeat_interval:
+        raise ValueError(
+            f"grace_period ({grace_period} s) must exceed heartbeat_interval ({heartbeat_interval} s), or every "
+            "live trial would look dead between two heartbeats."
+        )
+    if storage is None:
+        run_folder = Path(run_folder)
+        run_folder.mkdir(parents=True, exist_ok=True)
+        journal = run_folder / LEGACY_JOURNAL_NAME
+        if journal.is_file():
+            convert_embedded_journal(journal, embedded_storage_path(run_folder), max_retry)
+    url = normalize_rdb_url(storage_url(storage, run_folder))
+    return _connect_rdb(url, heartbeat_interval, grace_period, max_retry)
 
 
-def _connect_rdb(url: str, heartbeat_interval: int, grace_period: Optional[int], max_retry: Optional[int]) -> RDBStorage:
+def _connect_rdb(
+    url: str, heartbeat_interval: Optional[int] = None, grace_period: Optional[int] = None, max_retry: Optional[int] = 3
+) -> RDBStorage:
     """
     Build the RDB storage, retrying when another worker is creating Optuna's tables at the same moment.
 
     Workers started together on an empty database all run Optuna's ``CREATE TYPE`` / ``CREATE TABLE``; the losers of
-    that race get a unique-violation or duplicate-table error (measured with two workers against PostgreSQL 15). Once
-    the winner has committed, the schema exists and a retry succeeds.
+    that race get a unique-violation or duplicate-table error (measured with two workers against PostgreSQL 15; SQLite
+    says "table ... already exists"). Once the winner has committed, the schema exists and a retry succeeds.
     """
     import sqlalchemy.exc
 
+    is_sqlite = url.startswith("sqlite")
+    retried: tuple[type[Exception], ...] = (sqlalchemy.exc.IntegrityError, sqlalchemy.exc.ProgrammingError)
+    if is_sqlite:
+        retried += (sqlalchemy.exc.OperationalError,)
+    # SQLite: wait for another worker's write lock. Servers: check pooled connections before use (a trial lasts
+    # minutes to hours, and servers drop idle connections).
+    engine_kwargs = {"connect_args": {"timeout": SQLITE_BUSY_TIMEOUT}} if is_sqlite else {"pool_pre_ping": True}
+    retry = None if heartbeat_interval is None else make_retry_callback(max_retry, announce=True)
     attempts = 5
     for attempt in range(attempts):
         try:
@@ -169,207 +233,102 @@ def _connect_rdb(url: str, heartbeat_interval: int, grace_period: Optional[int],
                 warnings.simplefilter("ignore", optuna.exceptions.ExperimentalWarning)
                 return RDBStorage(
                     url=url,
-                    # A trial lasts minutes to hours: check pooled connections before use, servers drop idle ones.
-                    engine_kwargs={"pool_pre_ping": True},
-                    heartbeat_interval=int(heartbeat_interval),
+                    engine_kwargs=engine_kwargs,
+                    heartbeat_interval=None if heartbeat_interval is None else int(heartbeat_interval),
                     grace_period=None if grace_period is None else int(grace_period),
-                    heartbeat_stale_trial_callback=make_retry_callback(max_retry),
+                    heartbeat_stale_trial_callback=retry,
                 )
-        except (sqlalchemy.exc.IntegrityError, sqlalchemy.exc.ProgrammingError):
+        except retried:
             if attempt == attempts - 1:
                 raise
             time.sleep(0.5 + random.random())  # let the winner commit the schema
     raise AssertionError("unreachable")
 
 
-def journal_path(storage: BaseStorage) -> Optional[Path]:
+def convert_journal(
+    journal_file: Union[str, Path], database_file: Union[str, Path], max_retry: Optional[int] = 3
+) -> list[str]:
     """
-    :param storage: a storage built by :func:`make_storage`.
-    :return: the journal file of a journal-file storage, ``None`` for other storages.
-    """
-    if isinstance(storage, JournalStorage):
-        backend = getattr(storage, "_backend", None)
-        file_path = getattr(backend, "_file_path", None)
-        if file_path is not None:
-            return Path(file_path)
-    return None
+    Copy every study of an Optuna journal file into an SQLite file (``optuna.copy_study``: directions, study and
+    trial attributes, parameters, values, intermediate values), and fail the trials that were ``RUNNING`` in the
+    journal, queueing them again with the same parameters: the worker that ran them is gone (stop the workers of
+    earlier versions before converting), and a copied ``RUNNING`` trial has no heartbeat that could ever fail it. The
+    journal itself is only read.
 
-
-def repair_journal_tail(path: Union[str, Path]) -> bool:
-    """
-    Drop a last journal line cut short by a crash during a write.
-
-    Optuna's reader skips an unterminated last line, but the next append would be glued onto it and make that line,
-    and every log after it, unreadable. The cut line was never applied (a write is one fsync'ed append), so removing
-    it loses nothing. Runs under the journal's own lock, so it cannot cut a line another process is writing.
-
-    :param path: the journal file (nothing happens when it does not exist or is empty).
-    :return: whether a cut line was removed.
-    """
-    path = Path(path)
-    if not path.is_file() or path.stat().st_size == 0:
-        return False
-    lock = JournalFileSymlinkLock(str(path))
-    lock.acquire()
-    try:
-        with open(path, "rb+") as file:
-            size = file.seek(0, os.SEEK_END)
-            if size == 0:
-                return False
-            file.seek(size - 1)
-            if file.read(1) == b"\n":
-                return False
-            # Walk back to the end of the last complete line.
-            block = 65536
-            position = size
-            cut = 0
-            while position > 0:
-                start = max(0, position - block)
-                file.seek(start)
-                chunk = file.read(position - start)
-                newline = chunk.rfind(b"\n")
-                if newline >= 0:
-                    cut = start + newline + 1
-                    break
-                position = start
-            file.truncate(cut)
-            file.flush()
-            os.fsync(file.fileno())
-        warnings.warn(f"{path}: removed {size - cut} bytes of a journal entry cut short by a crash.")
-        return True
-    finally:
-        lock.release()
-
-
-class WorkerLease:
-    """
-    Proof that a worker process is alive, for storages without heartbeats: an exclusive ``flock`` on
-    ``<journal>.workers/<token>.lock`` held from :meth:`acquire` until :meth:`release` or the process's death.
-
-    :param journal_file: the journal file the worker uses.
-    :param token: the worker's token (a fresh UUID by default).
-    """
-
-    def __init__(self, journal_file: Union[str, Path], token: Optional[str] = None) -> None:
-        self.folder = workers_folder(journal_file)
-        self.token = token or uuid.uuid4().hex
-        self.path = self.folder / f"{self.token}.lock"
-        self._fd: Optional[int] = None
-
-    def acquire(self) -> "WorkerLease":
-        """Take the lease (creates the lock file); returns ``self`` for chaining."""
-        self.folder.mkdir(parents=True, exist_ok=True)
-        fd = os.open(self.path, os.O_RDWR | os.O_CREAT, 0o644)
-        try:
-            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except OSError:
-            os.close(fd)
-            raise RuntimeError(f"The worker lease {self.path} is already held by a live process.") from None
-        # For people looking at the folder: who holds it.
-        os.ftruncate(fd, 0)
-        os.write(fd, f"{socket.gethostname()} pid {os.getpid()}\n".encode())
-        self._fd = fd
-        return self
-
-    def release(self) -> None:
-        """Give the lease back and remove its lock file (a worker that ends normally leaves nothing behind)."""
-        if self._fd is None:
-            return
-        try:
-            self.path.unlink(missing_ok=True)
-        finally:
-            os.close(self._fd)  # closing the descriptor drops the flock
-            self._fd = None
-
-    @property
-    def held(self) -> bool:
-        """Whether this object holds the lease."""
-        return self._fd is not None
-
-    def __enter__(self) -> "WorkerLease":
-        return self.acquire()
-
-    def __exit__(self, *exc_info) -> None:
-        self.release()
-
-
-def workers_folder(journal_file: Union[str, Path]) -> Path:
-    """
-    :param journal_file: a journal file.
-    :return: the folder holding the lease files of the workers that use it.
-    """
-    journal_file = Path(journal_file)
-    return journal_file.with_name(journal_file.name + ".workers")
-
-
-def worker_is_alive(journal_file: Union[str, Path], token: str) -> Optional[bool]:
-    """
     :param journal_file: the journal file.
-    :param token: a worker token read from a trial.
-    :return: ``True`` when a live process holds that worker's lease, ``False`` when the lease is free (its process is
-        gone), ``None`` when there is no lease file (a trial run by something else than this module's workers).
+    :param database_file: the SQLite file to write (created when missing; a study already there is an error).
+    :param max_retry: how many times a trial is queued again in all (as :func:`make_retry_callback`).
+    :return: the names of the converted studies.
+    :raises optuna.exceptions.DuplicatedStudyError: when the database already holds a study of the same name.
     """
-    path = workers_folder(journal_file) / f"{token}.lock"
+    source = JournalStorage(JournalFileBackend(str(journal_file)))
+    target = _connect_rdb(sqlite_url(database_file))
+    retry = make_retry_callback(max_retry)
+    names = [study.study_name for study in source.get_all_studies()]
     try:
-        fd = os.open(path, os.O_RDWR)
-    except FileNotFoundError:
-        return None
-    try:
-        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-    except OSError as error:
-        if error.errno in (errno.EWOULDBLOCK, errno.EAGAIN, errno.EACCES):
-            return True
-        raise
+        for name in names:
+            optuna.copy_study(from_study_name=name, from_storage=source, to_storage=target)
+            study = optuna.load_study(study_name=name, storage=target)
+            for trial in study.get_trials(deepcopy=False, states=(TrialState.RUNNING,)):
+                study.tell(trial.number, state=TrialState.FAIL)
+                retry(study, get_trial(study, trial.number))
     finally:
-        os.close(fd)  # also drops the lock if we took it
-    return False
+        target.engine.dispose()
+    return names
 
 
-def requeue_orphaned_trials(
-    study: optuna.Study,
-    journal_file: Union[str, Path],
-    retry_callback: RetryHeartbeatStaleTrialCallback,
-    own_token: Optional[str] = None,
-) -> list[int]:
+def convert_embedded_journal(journal: Path, database: Path, max_retry: Optional[int] = 3) -> None:
     """
-    Fail the ``RUNNING`` trials whose worker is dead, and re-queue their parameters (``WAITING`` trials that the next
-    ``ask`` picks first), as the heartbeat does for RDB storages.
+    Convert a run folder's ``study.journal`` into its ``study.db`` (see :func:`convert_journal`), then rename the
+    journal ``study.journal.converted`` (kept, never deleted). Safe when several workers start at once: each converts
+    into a file of its own, and the first to link it as ``study.db`` wins. When ``study.db`` exists already, the
+    journal counts as converted only if every study of it is there with at least as many trials; otherwise nothing
+    is guessed.
 
-    :param study: the study.
-    :param journal_file: its journal file (the leases are next to it).
-    :param retry_callback: the retry policy (``max_retry``); it records ``failed_trial`` and ``retry_history`` in the
-        new trial's system attributes, as for heartbeat retries.
-    :param own_token: the calling worker's token (its trials are never touched).
-    :return: the numbers of the trials that were failed.
+    :param journal: the run folder's journal file.
+    :param database: the run folder's SQLite file.
+    :param max_retry: passed to :func:`convert_journal`.
+    :raises RuntimeError: when both files hold different trials of a study (the message says how to merge by hand).
     """
-    failed: list[int] = []
-    for trial in study.get_trials(deepcopy=False, states=(TrialState.RUNNING,)):
-        token = trial.user_attrs.get(WORKER_ATTR)
-        if token is None or token == own_token:
-            continue
-        alive = worker_is_alive(journal_file, token)
-        if alive is None:
-            warnings.warn(
-                f"Trial {trial.number} is RUNNING without a lease file of its worker {token!r}; leaving it alone "
-                "(it was not started by sb3_coolman.tuning, or its lease folder was deleted)."
+    if database.exists():
+        missing = _journal_studies_missing_from(journal, database)
+        if missing:
+            raise RuntimeError(
+                f"{journal.parent} holds both {journal.name} and {database.name}, and the journal has trials of "
+                f"{missing} that {database.name} lacks. Nothing was changed. Move one of them away, or copy the "
+                f"journal's studies into another file with convert_journal('{journal}', 'other.db') from "
+                "sb3_coolman.tuning.storage and merge them by hand."
             )
-            continue
-        if alive:
-            continue  # another live worker on the same journal
-        if _fail_and_retry(study, trial, retry_callback):
-            failed.append(trial.number)
-        (workers_folder(journal_file) / f"{token}.lock").unlink(missing_ok=True)
-    return failed
-
-
-def _fail_and_retry(study: optuna.Study, trial: FrozenTrial, retry_callback: RetryHeartbeatStaleTrialCallback) -> bool:
-    """Mark ``trial`` failed and hand it to the retry callback; ``False`` when another process finished it first."""
+    else:
+        partial = database.with_name(f".{database.name}.{uuid.uuid4().hex}.converting")
+        try:
+            names = convert_journal(journal, partial, max_retry)
+            os.link(partial, database)  # atomic, and fails when another worker published its copy first
+            print(f"Converted {journal} (studies {names}) into {database}.")
+        except FileExistsError:
+            pass
+        finally:
+            partial.unlink(missing_ok=True)
     try:
-        study.tell(trial.number, state=TrialState.FAIL)
-    except (ValueError, RuntimeError, optuna.exceptions.UpdateFinishedTrialError):
-        return False  # finished (or failed by another restarting worker) in the meantime
-    retry_callback(study, get_trial(study, trial.number))
-    return True
+        journal.rename(journal.with_name(journal.name + ".converted"))
+    except FileNotFoundError:
+        pass  # another worker renamed it
+
+
+def _journal_studies_missing_from(journal: Path, database: Path) -> list[str]:
+    """The studies of ``journal`` that ``database`` lacks, or holds with fewer trials."""
+    source = JournalStorage(JournalFileBackend(str(journal)))
+    target = _connect_rdb(sqlite_url(database))
+    try:
+        held = {study.study_name: study._study_id for study in target.get_all_studies()}
+        missing = []
+        for study in source.get_all_studies():
+            n_trials = len(source.get_all_trials(study._study_id, deepcopy=False))
+            if study.study_name not in held or len(target.get_all_trials(held[study.study_name], deepcopy=False)) < n_trials:
+                missing.append(study.study_name)
+        return missing
+    finally:
+        target.engine.dispose()
 
 
 def get_trial(study: optuna.Study, number: int) -> FrozenTrial:
@@ -388,13 +347,14 @@ def requeue_interrupted_trial(
     study: optuna.Study, trial_number: int, retry_callback: RetryHeartbeatStaleTrialCallback
 ) -> bool:
     """
-    Re-queue a trial that this worker was running when the user interrupted it (Optuna marks it ``FAIL``), so that
-    rerunning the same command starts with the same parameters.
+    Queue again a trial that this worker was running when the user interrupted it (Optuna marks it ``FAIL``, and no
+    heartbeat retries a trial that was failed rather than abandoned), so that rerunning the same command starts with
+    the same parameters.
 
     :param study: the study.
     :param trial_number: the interrupted trial.
     :param retry_callback: the retry policy.
-    :return: whether it was re-queued (``False`` when it had finished after all).
+    :return: whether it was queued again (``False`` when it had finished after all).
     """
     trial = get_trial(study, trial_number)
     if trial.state == TrialState.RUNNING:

@@ -1,12 +1,13 @@
 """
-Create or resume a study, run it to a requested total of finished trials, and summarise it.
+Create or resume a study, run trials in it, and summarise it.
 
 A study is identified by its name and storage (see :mod:`sb3_coolman.tuning.storage`); running the same command again
-loads it (``load_if_exists``) and continues: finished trials are kept, trials that a dead or interrupted run left
-behind are re-queued with the same parameters, and the run stops once the study holds ``n_trials`` finished
-(``COMPLETE`` or ``PRUNED``) trials in total, counted over all workers and all runs. The study's settings (budget,
-evaluations, search space, base hyperparameters, battle) are stored in the study, and resuming with other settings
-is an error, because trials trained under different budgets are not comparable.
+loads it (``load_if_exists``) and continues: finished trials are kept, and trials that a dead or interrupted run left
+behind are queued again with the same parameters. As in RL Zoo, ``n_trials`` is what one worker runs (per call), and
+``max_total_trials`` caps the study over all workers and runs (``optuna.study.MaxTrialsCallback``); with a cap,
+rerunning the same command resumes the study up to it. The study's settings (budget, evaluations, search space, base
+hyperparameters, battle) are stored in the study, and resuming with other settings is an error, because trials
+trained under different budgets are not comparable.
 
 The summary (:func:`write_summary`) goes to the run folder: ``trials.csv`` and ``trials.md`` (one row per trial),
 ``param_importances.png`` and ``optimization_history.png`` (``optuna.visualization.matplotlib``), and
@@ -30,6 +31,7 @@ from typing import Any, Callable, Optional, Union
 
 import optuna
 import yaml
+from optuna.study import MaxTrialsCallback
 from optuna.trial import FrozenTrial, TrialState
 
 from sb3_coolman import zoo
@@ -38,20 +40,16 @@ from sb3_coolman.tuning.storage import (
     WORKER_ATTR,
     WORKER_HOST_ATTR,
     WORKER_PID_ATTR,
-    WorkerLease,
-    is_rdb_url,
-    journal_path,
     make_retry_callback,
     make_storage,
     requeue_interrupted_trial,
-    requeue_orphaned_trials,
-    worker_is_alive,
 )
 
 #: Study user attribute holding :meth:`ObjectiveSettings.to_record`.
 SETTINGS_ATTR = "sb3_coolman_settings"
-#: States that count towards the requested number of trials.
-FINISHED_STATES = (TrialState.COMPLETE, TrialState.PRUNED)
+#: States that count towards ``max_total_trials``: finished trials, trials running (on any worker) and trials queued
+#: (retries of dead workers' trials, which take the place of the trial they retry). A failed trial does not count.
+COUNTED_STATES = (TrialState.COMPLETE, TrialState.PRUNED, TrialState.RUNNING, TrialState.WAITING)
 
 SAMPLERS = ("tpe", "random")
 PRUNERS = ("median", "none")
@@ -64,28 +62,33 @@ class StudyConfig:
 
     :param study_name: the study's name in its storage.
     :param run_folder: where the embedded storage (when ``storage`` is ``None``) and the summary go.
-    :param n_trials: total number of finished (complete or pruned) trials the study should hold; a worker stops
-        when the study has them, whoever ran them.
-    :param storage: ``None`` for the embedded journal ``<run_folder>/study.journal``; an SQLAlchemy URL such as
-        ``postgresql://user:password@host:5432/db`` for a shared RDB with heartbeats; or a journal file path.
+    :param n_trials: how many trials this worker starts in this call (RL Zoo's ``--n-trials``); retries of dead
+        workers' trials that it finds queued while waiting (``wait_for_running``) are run on top.
+    :param max_total_trials: the study-wide cap, over all workers and runs: no trial starts once the study holds this
+        many trials in :data:`COUNTED_STATES` (``None``: no cap). Workers that start a trial at the same moment may
+        exceed it by one each.
+    :param storage: ``None`` for the embedded SQLite file ``<run_folder>/study.db``; an SQLAlchemy URL such as
+        ``postgresql://user:password@host:5432/db`` for a study shared by workers on several machines.
     :param sampler: ``"tpe"`` (multivariate TPE with the constant liar, so that parallel workers spread out) or
         ``"random"``.
     :param pruner: ``"median"`` (``MedianPruner`` over the evaluations) or ``"none"``.
     :param n_startup_trials: random trials before TPE models the results, and trials before the median pruner prunes.
     :param n_warmup_evaluations: evaluations of a trial before it can be pruned (default: a third of them, as RL Zoo).
-    :param heartbeat_interval: seconds between heartbeats of a running trial (RDB storages).
-    :param grace_period: seconds without a heartbeat after which a trial's worker counts as dead (RDB storages).
-    :param max_retry: how many times the trial of a dead or interrupted worker is re-queued (``None``: no limit).
+    :param heartbeat_interval: seconds between heartbeats of a running trial.
+    :param grace_period: seconds without a heartbeat after which a trial's worker counts as dead (see
+        :mod:`sb3_coolman.tuning.storage` for the defaults and why).
+    :param max_retry: how many times the trial of a dead or interrupted worker is queued again (``None``: no limit).
     :param timeout: stop starting trials after this many seconds (``None``: no limit).
-    :param wait_for_running: once the total is reached, wait for the trials still running elsewhere (and run the
-        retries of those whose worker dies) before returning, so that a finished study holds no ``RUNNING`` trial.
-    :param poll_interval: seconds between two checks while waiting (default: the heartbeat interval for RDB
-        storages, capped at 10 s, and 2 s for journals).
+    :param wait_for_running: once this worker is done, wait for the trials still running on other workers (and run
+        the retries of those whose worker dies meanwhile) before returning, so that the study it leaves, and the
+        summary written from it, holds no ``RUNNING`` trial.
+    :param poll_interval: seconds between two checks while waiting (default: the heartbeat interval, at most 10 s).
     """
 
     study_name: str
     run_folder: Union[str, Path]
     n_trials: int
+    max_total_trials: Optional[int] = None
     storage: Optional[str] = None
     sampler: str = "tpe"
     pruner: str = "median"
@@ -102,6 +105,8 @@ class StudyConfig:
         self.run_folder = Path(self.run_folder)
         if self.n_trials < 1:
             raise ValueError(f"n_trials must be at least 1, got {self.n_trials}.")
+        if self.max_total_trials is not None and self.max_total_trials < 1:
+            raise ValueError(f"max_total_trials must be at least 1 or None, got {self.max_total_trials}.")
         if self.sampler not in SAMPLERS:
             raise ValueError(f"Unknown sampler {self.sampler!r}; choose one of {list(SAMPLERS)}.")
         if self.pruner not in PRUNERS:
@@ -113,7 +118,7 @@ class StudyConfig:
         """Seconds between two checks while waiting for other workers."""
         if self.poll_interval is not None:
             return float(self.poll_interval)
-        return float(min(self.heartbeat_interval, 10)) if is_rdb_url(self.storage) else 2.0
+        return float(min(self.heartbeat_interval, 10))
 
 
 def default_study_name(settings: ObjectiveSettings, search_space: str = "core") -> str:
@@ -190,48 +195,10 @@ def check_study_settings(study: optuna.Study, settings: ObjectiveSettings) -> No
         )
 
 
-def count_trials(
-    study: optuna.Study, is_live: Optional[Callable[[FrozenTrial], bool]] = None
-) -> tuple[int, int, int]:
-    """
-    :param study: the study.
-    :param is_live: which running trials to count (default: all); :func:`run_study` counts only those that a live
-        worker of this module runs, so that a trial nobody will ever finish cannot hold the study open.
-    :return: ``(finished, running, waiting)``: complete or pruned trials, running trials, queued trials.
-    """
-    finished = running = waiting = 0
-    for trial in study.get_trials(deepcopy=False):
-        if trial.state in FINISHED_STATES:
-            finished += 1
-        elif trial.state == TrialState.RUNNING and (is_live is None or is_live(trial)):
-            running += 1
-        elif trial.state == TrialState.WAITING:
-            waiting += 1
-    return finished, running, waiting
-
-
-def _enough_trials(study: optuna.Study, n_trials: int, is_live: Callable[[FrozenTrial], bool]) -> bool:
-    """Whether no new trial should start: the total is reached (counting trials running elsewhere) and none is queued."""
-    finished, running, waiting = count_trials(study, is_live)
-    return finished + running >= n_trials and waiting == 0
-
-
-class _StopWhenEnough:
-    """Optuna callback: stop this worker's loop once :func:`_enough_trials` holds (checked after each trial)."""
-
-    def __init__(self, n_trials: int, is_live: Callable[[FrozenTrial], bool]) -> None:
-        self.n_trials = n_trials
-        self.is_live = is_live
-
-    def __call__(self, study: optuna.Study, trial: FrozenTrial) -> None:
-        if _enough_trials(study, self.n_trials, self.is_live):
-            study.stop()
-
-
 def _sampler_seed(seed: Optional[int], n_existing_trials: int, shared: bool, token: str) -> Optional[int]:
     """
     The sampler's seed for this run: ``seed + n_existing_trials``, so that a resumed run does not replay the random
-    startup samples of the first run; for a shared RDB study the worker's token is mixed in as well, because
+    startup samples of the first run; for a study in a shared storage the worker's token is mixed in as well, because
     workers started together see the same number of trials and would otherwise sample the same points.
     """
     if seed is None:
@@ -270,6 +237,18 @@ def create_or_load_study(config: StudyConfig, settings: ObjectiveSettings) -> op
     return study
 
 
+def fail_dead_workers_trials(study: optuna.Study) -> None:
+    """
+    Fail the running trials whose heartbeat is older than the grace period, and queue them again (what Optuna does
+    before each trial it starts; called here while a worker waits for others).
+
+    :param study: the study.
+    """
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", optuna.exceptions.ExperimentalWarning)
+        optuna.storages.fail_stale_trials(study)
+
+
 def run_study(
     settings: ObjectiveSettings,
     config: StudyConfig,
@@ -277,7 +256,9 @@ def run_study(
     sampler: Optional[Callable[..., dict[str, Any]]] = None,
 ) -> optuna.Study:
     """
-    Run (or resume) a study until it holds ``config.n_trials`` finished trials.
+    Run (or resume) a study: start ``config.n_trials`` trials, fewer when the study reaches
+    ``config.max_total_trials``; then (``config.wait_for_running``) wait for the trials running on other workers,
+    running the retries of those whose worker dies meanwhile.
 
     :param settings: what a trial is.
     :param config: how to run the study.
@@ -285,24 +266,26 @@ def run_study(
         :func:`sb3_coolman.tuning.objective.train_and_evaluate`).
     :param sampler: the search space (default: :func:`sb3_coolman.tuning.samplers.sample_coolman_params`).
     :return: the study.
-    :raises KeyboardInterrupt: after re-queueing the interrupted trial (rerun the same command to continue).
+    :raises KeyboardInterrupt: after queueing the interrupted trial again (rerun the same command to continue).
     """
     study = create_or_load_study(config, settings)
     objective = CoolmanObjective(settings, trainer=trainer, sampler=sampler)
     retry_callback = make_retry_callback(config.max_retry)
-    journal = journal_path(study._storage)
-    lease = WorkerLease(journal) if journal is not None else None
-    token = lease.token if lease is not None else uuid.uuid4().hex
+    token = uuid.uuid4().hex
     host = socket.gethostname()
     study.sampler = make_sampler(
         config.sampler,
-        _sampler_seed(settings.seed, len(study.get_trials(deepcopy=False)), journal is None, token),
+        _sampler_seed(settings.seed, len(study.get_trials(deepcopy=False)), config.storage is not None, token),
         config.n_startup_trials,
     )
     current_trial: dict[str, Optional[int]] = {"number": None}
+    n_run = 0
 
     def tagged_objective(trial: optuna.Trial) -> float:
-        # Tag the trial first: the lease check of a later run (journal) reads which worker ran it.
+        nonlocal n_run
+        n_run += 1
+        # Tag the trial: while waiting, a worker waits only for the trials of run_study's workers (which have a
+        # heartbeat, so that a dead one's trial is failed in the end), not for trials started by hand with ``ask``.
         trial.set_user_attr(WORKER_ATTR, token)
         trial.set_user_attr(WORKER_HOST_ATTR, host)
         trial.set_user_attr(WORKER_PID_ATTR, os.getpid())
@@ -310,69 +293,43 @@ def run_study(
         try:
             value = objective(trial)
         except KeyboardInterrupt:
-            raise  # keep the number: the handler below re-queues this trial
+            raise  # keep the number: the handler below queues this trial again
         except BaseException:
             current_trial["number"] = None
             raise
         current_trial["number"] = None
         return value
 
-    def is_live(trial: FrozenTrial) -> bool:
-        """Whether a running trial is run by a live worker of this module (so that waiting for it makes sense)."""
-        worker = trial.user_attrs.get(WORKER_ATTR)
-        if worker is None:
-            # Not tagged: started outside run_study, or its worker died between ``ask`` and the objective's first
-            # line. Nothing will ever finish or (without a heartbeat) fail it: do not wait for it.
-            return False
-        if journal is not None:
-            return worker == token or worker_is_alive(journal, worker) is True
-        return True  # RDB: the trial has heartbeats, and fail_stale_trials fails it once its worker is gone
-
-    def reap() -> list[int]:
-        """Fail and re-queue the trials of dead workers (journal: leases; RDB: heartbeats)."""
-        if journal is not None:
-            return requeue_orphaned_trials(study, journal, retry_callback, own_token=token)
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore", optuna.exceptions.ExperimentalWarning)
-            optuna.storages.fail_stale_trials(study)
-        return []
-
+    callbacks = [] if config.max_total_trials is None else [MaxTrialsCallback(config.max_total_trials, COUNTED_STATES)]
     deadline = None if config.timeout is None else time.monotonic() + config.timeout
-    if lease is not None:
-        lease.acquire()
     try:
-        requeued = reap()
-        if requeued:
-            print(f"Re-queued trials {requeued}: their worker is gone (they run again with the same parameters).")
+        fail_dead_workers_trials(study)
         while True:
             remaining = None if deadline is None else deadline - time.monotonic()
             if remaining is not None and remaining <= 0:
                 break
-            if not _enough_trials(study, config.n_trials, is_live):
-                study.optimize(
-                    tagged_objective,
-                    n_trials=None,
-                    timeout=remaining,
-                    callbacks=[_StopWhenEnough(config.n_trials, is_live)],
-                    gc_after_trial=True,
-                )
+            trials = study.get_trials(deepcopy=False)
+            n_waiting = sum(trial.state == TrialState.WAITING for trial in trials)
+            room = config.max_total_trials is None or (
+                sum(trial.state in COUNTED_STATES for trial in trials) < config.max_total_trials)
+            n_new = config.n_trials - n_run if room else 0
+            if n_new > 0 or n_waiting > 0:
+                # Optuna's ask takes queued trials first; MaxTrialsCallback stops the loop at the study-wide cap.
+                study.optimize(tagged_objective, n_trials=max(n_new, n_waiting), timeout=remaining, callbacks=callbacks,
+                               gc_after_trial=True)
                 continue
-            _, running, _ = count_trials(study, is_live)
-            if running == 0 or not config.wait_for_running:
+            running = [trial for trial in trials if trial.state == TrialState.RUNNING and WORKER_ATTR in trial.user_attrs]
+            if not running or not config.wait_for_running:
                 break
-            # Enough trials, but some run elsewhere: wait, and retry those whose worker dies meanwhile.
             time.sleep(config.resolved_poll_interval())
-            reap()
+            fail_dead_workers_trials(study)
     except KeyboardInterrupt:
         number = current_trial["number"]
         if number is not None and requeue_interrupted_trial(study, number, retry_callback):
             print(f"Interrupted: trial {number} is queued again; rerun the same command to continue the study.")
         raise
-    finally:
-        if lease is not None:
-            lease.release()
     untracked = [trial.number for trial in study.get_trials(deepcopy=False, states=(TrialState.RUNNING,))
-                 if trial.user_attrs.get(WORKER_ATTR) is None]
+                 if WORKER_ATTR not in trial.user_attrs]
     if untracked:
         warnings.warn(
             f"Trials {untracked} of study {study.study_name!r} are RUNNING but no sb3_coolman.tuning worker runs them; "
