@@ -61,8 +61,10 @@ def postgres_url():
 
 
 def start_worker(url, study_name, log_folder, n_trials, trial_seconds, barrier=None):
+    # n_trials is the study-wide cap; each worker would run up to 100 trials on its own
     args = [
-        sys.executable, str(TUNE), "--storage", url, "--study-name", study_name, "--n-trials", str(n_trials),
+        sys.executable, str(TUNE), "--storage", url, "--study-name", study_name, "--n-trials", "100",
+        "--max-total-trials", str(n_trials),
         "-n", "1024", "--n-evaluations", "2", "--eval-episodes", "1", "-f", str(log_folder), "--trainer", CHEAP_TRAINER,
         "-params", "n_envs:1", "n_steps:16", "batch_size:64", "--env-kwargs", "opponent:scripted",
         # heartbeats every second, a worker is dead after 3 s of silence (production defaults: 60 s and 120 s)
