@@ -333,7 +333,8 @@ def test_cli_killed_mid_trial_then_rerun_retries_it(tmp_path):
     study = optuna.load_study(study_name="killed", storage=sqlite_url(database))
     assert study.trials[killed_number].state == TrialState.RUNNING  # what a killed worker leaves
 
-    # the rerun runs its own 2 trials, then waits for the killed one until its heartbeat is 3 s old, and retries it
+    # the rerun fails the killed trial once its heartbeat is 3 s old (at a trial's start, or waiting before it
+    # returns), and retries it
     rerun = _run_cli(_cheap_cli_args(tmp_path, n_trials=2), {"CHEAP_TRIAL_SECONDS": "0"})
     output, _ = rerun.communicate(timeout=120)
     assert rerun.returncode == 0, output
@@ -345,7 +346,9 @@ def test_cli_killed_mid_trial_then_rerun_retries_it(tmp_path):
     assert len(retries) == 1 and retries[0].state == TrialState.COMPLETE
     assert retries[0].params == study.trials[killed_number].params
     assert retries[0].user_attrs["worker_pid"] == rerun.pid
-    assert n_finished(study) == len(finished_before) + 2 + 1
+    # the retry is one of the rerun's 2 trials when the killed trial was stale already at the rerun's start (imports
+    # take seconds), one more when the rerun had to wait for the grace period to end
+    assert n_finished(study) in (len(finished_before) + 2, len(finished_before) + 3)
     for number, value, params in finished_before:  # finished trials are never lost
         assert study.trials[number].value == value and study.trials[number].params == params
     for name in ("trials.csv", "trials.md", "best_hyperparams.yml", "param_importances.png"):
