@@ -31,6 +31,7 @@ from pathlib import Path
 from typing import Any, Callable, Optional, Union
 
 import yaml
+from stable_baselines3.common import utils as sb3_utils
 from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.callbacks import BaseCallback, EvalCallback
 from stable_baselines3.common.vec_env import VecEnvWrapper
@@ -266,25 +267,22 @@ class StoreDict(argparse.Action):
         setattr(namespace, self.dest, result)
 
 
-def linear_schedule(initial_value: float) -> Callable[[float], float]:
+def linear_schedule(initial_value: float) -> sb3_utils.LinearSchedule:
     """
-    RL Zoo's linear schedule: ``progress_remaining * initial_value`` (from ``initial_value`` down to 0).
+    RL Zoo's linear schedule, ``progress_remaining * initial_value`` (from ``initial_value`` down to 0), as SB3's
+    :class:`~stable_baselines3.common.utils.LinearSchedule`: unlike a closure it pickles by reference and prints as
+    ``LinearSchedule(start=..., end=0.0, end_fraction=1.0)`` in a saved model's data.
 
     :param initial_value: the value at the start of training.
     :return: the schedule.
     """
-    initial_value = float(initial_value)
-
-    def schedule(progress_remaining: float) -> float:
-        return progress_remaining * initial_value
-
-    return schedule
+    return sb3_utils.LinearSchedule(start=float(initial_value), end=0.0, end_fraction=1.0)
 
 
 _SCHEDULE_PATTERN = re.compile(r"^lin_(.+)$")
 
 
-def parse_schedule(key: str, value: Any) -> Union[float, Callable[[float], float]]:
+def parse_schedule(key: str, value: Any) -> Union[float, sb3_utils.LinearSchedule, Callable[[float], float]]:
     """
     :param key: the hyperparameter's name (for the error message).
     :param value: a number, or ``"lin_<initial value>"``.
@@ -531,18 +529,14 @@ def to_yaml_value(value: Any) -> Any:
 
 def get_latest_run_id(algo_folder: Union[str, Path], env_id: str) -> int:
     """
+    SB3's :func:`~stable_baselines3.common.utils.get_latest_run_id` (the one RL Zoo uses) with the project's argument
+    names.
+
     :param algo_folder: ``<log folder>/<algo>``.
     :param env_id: the env id.
     :return: the largest run number of ``<env id>_<run>`` folders there, 0 when there is none.
     """
-    algo_folder = Path(algo_folder)
-    if not algo_folder.is_dir():
-        return 0
-    pattern = re.compile(rf"^{re.escape(env_id)}_(\d+)$")
-    run_ids = [
-        int(match.group(1)) for child in algo_folder.iterdir() if child.is_dir() and (match := pattern.match(child.name))
-    ]
-    return max(run_ids, default=0)
+    return sb3_utils.get_latest_run_id(str(algo_folder), env_id)
 
 
 def new_run_folder(log_folder: Union[str, Path], algo: str, env_id: str) -> Path:

@@ -9,7 +9,6 @@ An SB3 model zip holds ``data`` (JSON: the constructor arguments, ``num_timestep
 ``_stable_baselines3_version``.
 """
 
-import base64
 import io
 import json
 import pathlib
@@ -93,15 +92,23 @@ def saved_policy_class(data: dict[str, Any]) -> Optional[type]:
     :param data: the ``data`` member of a model zip.
     :return: the policy class stored in it, ``None`` when it cannot be read back (a module that is not installed).
     """
-    import cloudpickle  # SB3 serialises classes with cloudpickle
+    import json
+    import warnings
+
+    from stable_baselines3.common.save_util import json_to_data
 
     entry = data.get("policy_class")
     if not isinstance(entry, dict) or ":serialized:" not in entry:
         return None
-    try:
-        policy_class = cloudpickle.loads(base64.b64decode(entry[":serialized:"].encode()))
-    except Exception:
-        return None
+    # SB3's own decoder, on that one entry (the spaces and schedules beside it need not be unpickled). It warns and
+    # leaves the key out for a class it cannot unpickle, and lets ImportError through for a class whose module is not
+    # installed here: both mean "no policy class known here".
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        try:
+            policy_class = json_to_data(json.dumps({"policy_class": entry})).get("policy_class")
+        except ImportError:
+            return None
     return policy_class if isinstance(policy_class, type) else None
 
 
