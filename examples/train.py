@@ -22,6 +22,7 @@ and ``-n`` is the run's total. ``-i MODEL`` with a model of a run folder does th
 """
 
 import argparse
+import os
 import shutil
 import sys
 import time
@@ -69,7 +70,10 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--resume", default=None, metavar="RUN_FOLDER",
                         help="continue this run in its own folder from its latest checkpoint; -n is the run's total")
     parser.add_argument("--device", default="auto", help="torch device (default: auto)")
-    parser.add_argument("--num-threads", type=int, default=-1, help="PyTorch CPU threads (default: PyTorch's choice)")
+    parser.add_argument("--num-threads", type=int, default=1,
+                        help="PyTorch CPU threads (default: 1, measured best when trainings share the machine: two "
+                             "trainings at a time want one thread each; 0: all cores, for a training alone on an idle "
+                             "machine; see benchmarks/results/bench_train.md)")
     parser.add_argument("--verbose", type=int, default=1, help="0: quiet, 1: SB3's training logs")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar (it needs tqdm and rich)")
     return parser
@@ -325,10 +329,10 @@ def train(parser: argparse.ArgumentParser, args: argparse.Namespace) -> Path:
         from stable_baselines3.common.utils import set_random_seed
 
         set_random_seed(run_seed)
-        if args.num_threads > 0:
-            import torch as th
+        import torch as th
 
-            th.set_num_threads(args.num_threads)
+        # one thread per training by default: on shared cores two intra-op threads stall each other's small ops
+        th.set_num_threads(args.num_threads if args.num_threads > 0 else os.cpu_count() or 1)
         callbacks = make_callbacks(args, log_path, eval_env, n_slots, n_agents, start_steps)
 
         common = dict(seed=run_seed, tensorboard_log=args.tensorboard_log or None, verbose=args.verbose, device=args.device)

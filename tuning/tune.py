@@ -90,7 +90,8 @@ def build_parser() -> argparse.ArgumentParser:
                         help="return when done, without waiting for the trials running on other workers")
     parser.add_argument("--poll-interval", type=float, default=None, help=argparse.SUPPRESS)
     parser.add_argument("--device", default="auto", help="torch device for the trials' models (default: auto)")
-    parser.add_argument("--num-threads", type=int, default=None, help="torch threads per worker (default: torch's)")
+    parser.add_argument("--num-threads", type=int, default=1,
+                        help="torch threads per worker (default: 1: workers share the cores; 0: torch's choice)")
     parser.add_argument("--verbose", type=int, default=0, help="SB3 verbosity inside trials (default: 0)")
     parser.add_argument("--summary-only", action="store_true", help="write the summary of the existing study and stop")
     parser.add_argument("--trainer", default=None, metavar="MODULE:FUNCTION",
@@ -142,7 +143,7 @@ def main(argv: Optional[list[str]] = None) -> int:
 
     # Matplotlib only writes PNG files here: no display needed.
     os.environ.setdefault("MPLBACKEND", "Agg")
-    if args.num_threads is not None:
+    if args.num_threads:
         import torch
 
         torch.set_num_threads(args.num_threads)
