@@ -5,7 +5,8 @@
 # Usage: bash scripts/results_200k.sh [train|evaluate|all]
 set -euo pipefail
 repo_root="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
-source "$repo_root/scripts/ensure_venv.sh"
+# an interpreter given in SB3_COOLMAN_PYTHON is used as it is (e.g. with PYTHONPATH on a frozen copy of the code)
+if [ -z "${SB3_COOLMAN_PYTHON:-}" ]; then source "$repo_root/scripts/ensure_venv.sh"; fi
 RUNS="${RUNS:-$HOME/coolman_runs/200k}"
 PY="$SB3_COOLMAN_PYTHON"
 common="--env battle-8v8 -n 200000 --num-threads 1 --eval-freq 50000 --eval-episodes 3 --save-freq 50000 --no-progress"
