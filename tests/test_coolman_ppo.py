@@ -507,16 +507,15 @@ def test_a_teammate_that_died_on_the_time_limit_step_is_left_out_of_the_bootstra
         {"terminal_observation": terminal[slot], "TimeLimit.truncated": slot != died, "alive": slot != died}
         for slot in range(TOY_SLOTS)
     ]
-    rewards = np.zeros(TOY_SLOTS, dtype=np.float32)
-    model._bootstrap_truncations(rewards, dones, infos, new_obs)
+    truncated, copies, group_obs = model._truncated_groups(dones, infos, new_obs)
 
     expected_group = terminal.copy()
     expected_group[died] = 0.0
+    np.testing.assert_array_equal(group_obs, expected_group)
+    np.testing.assert_array_equal(truncated, np.arange(TOY_SLOTS) != died)
+    np.testing.assert_array_equal(copies, np.arange(TOY_COPIES))
     with th.no_grad():
-        expected = model.policy.predict_values(th.as_tensor(expected_group)).flatten().numpy()
+        expected = model.policy.predict_values(th.as_tensor(group_obs)).flatten().numpy()
         counted_alive = model.policy.predict_values(th.as_tensor(terminal)).flatten().numpy()
-    truncated = np.arange(TOY_SLOTS) != died
-    np.testing.assert_allclose(rewards, model.gamma * expected * truncated, rtol=1e-5, atol=1e-7)
-    assert rewards[died] == 0.0
     # the data can tell the two groups apart: the teammates' values change when the dead agent is counted alive
     assert np.abs(expected[[0, 2]] - counted_alive[[0, 2]]).max() > 1e-5

@@ -21,7 +21,6 @@ from stable_baselines3.common.policies import ActorCriticPolicy
 from stable_baselines3.common.preprocessing import preprocess_obs
 from stable_baselines3.common.torch_layers import BaseFeaturesExtractor, FlattenExtractor, MlpExtractor
 from stable_baselines3.common.type_aliases import PyTorchObs, Schedule
-from stable_baselines3.common.utils import polyak_update
 from torch import nn
 
 from sb3_coolman.common.critic import HeatDiffusedCritic
@@ -503,6 +502,27 @@ class CoolmanActorCriticPolicy(ActorCriticPolicy):
         values = self._critic_values(self.target_critic, obs, preprocessed_obs)
         return actions, values, log_prob
 
+    def act(self, obs: th.Tensor, deterministic: bool = False) -> tuple[th.Tensor, th.Tensor]:
+        """
+        Actions and their log-probabilities from the actor alone (rollouts: the target critic's values are computed
+        for the whole rollout at once afterwards, see ``CoolmanPPO._fill_values``).
+
+        Shapes:
+            - obs: (n_rows, *obs_shape)
+            - output: actions (n_rows, *action_shape), log_prob (n_rows,)
+
+        :param obs: observations (any rows: the actor sees one agent at a time)
+        :param deterministic: whether to sample or use deterministic actions
+        :return: action and log probability of the action
+        """
+        preprocessed_obs = preprocess_obs(obs, self.observation_space, normalize_images=self.normalize_images)
+        pi_features = encode(self.pi_features_extractor, preprocessed_obs, self.encoder_dtype)
+        with float32_region(pi_features.device):
+            distribution = self._get_action_dist_from_latent(self.mlp_extractor.forward_actor(pi_features))
+            actions = distribution.get_actions(deterministic=deterministic)
+            log_prob = distribution.log_prob(actions)
+        return actions.reshape((-1, *self.action_space.shape)), log_prob  # type: ignore[misc]
+
     def evaluate_actions(self, obs: PyTorchObs, actions: th.Tensor) -> tuple[th.Tensor, th.Tensor, Optional[th.Tensor]]:
         """
         Evaluate actions with the current actor and the online critic (the one being trained, eq. 19).
@@ -562,8 +582,12 @@ class CoolmanActorCriticPolicy(ActorCriticPolicy):
 
         :param tau: the soft update coefficient, in (0, 1]
         """
-        polyak_update(self.critic.parameters(), self.target_critic.parameters(), tau)
-        polyak_update(self.critic.buffers(), self.target_critic.buffers(), 1.0)
+        # one multi-tensor lerp (phi + tau (theta - phi)) instead of SB3's loop of two ops per tensor
+        with th.no_grad():
+            th._foreach_lerp_(list(self.target_critic.parameters()), list(self.critic.parameters()), tau)
+            target_buffers = list(self.target_critic.buffers())
+            if target_buffers:
+                th._foreach_copy_(target_buffers, list(self.critic.buffers()))
 
 
 class CoolmanActorCriticCnnPolicy(CoolmanActorCriticPolicy):

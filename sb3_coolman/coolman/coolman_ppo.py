@@ -343,10 +343,12 @@ class CoolmanPPO(CheckedLoadMixin, PPO):
             self.policy_kwargs = {**self.policy_kwargs, "k_neighbors": self.policy.k_neighbors}
         super().save(path, exclude=exclude, include=include)
 
-    def _bootstrap_truncations(self, rewards: np.ndarray, dones: np.ndarray, infos: list[dict], new_obs: np.ndarray) -> None:
+    def _truncated_groups(
+        self, dones: np.ndarray, infos: list[dict], new_obs: np.ndarray
+    ) -> Optional[tuple[np.ndarray, np.ndarray, np.ndarray]]:
         """
-        Add ``gamma * V_phi`` of the terminal observation to the reward of every slot whose episode hit a time limit,
-        the value being computed by the target critic on the whole group's terminal observations (in place).
+        The groups whose episode hit a time limit on this step, to be bootstrapped with ``gamma * V_phi`` of their
+        terminal observations (by :meth:`_fill_values`, once the rollout is collected).
 
         SuperSuit auto-resets a copy as soon as its episode ends: ``new_obs`` is already the next episode's and each
         slot's last observation is in ``infos[slot]["terminal_observation"]``. The group of a truncated slot is
@@ -355,12 +357,14 @@ class CoolmanPPO(CheckedLoadMixin, PPO):
         slots do everywhere else, so that the critic leaves it out of the group rather than counting its last view.
 
         Shapes:
-            - rewards, dones: (n_envs,); new_obs: (n_envs, *obs_shape)
+            - dones: (n_envs,); new_obs: (n_envs, *obs_shape)
+            - output: truncated (n_envs,) bool, copies (n_truncated_copies,), group observations
+              (n_truncated_copies * n_agents, *obs_shape) in slot order
 
-        :param rewards: rewards of the step, modified in place
         :param dones: episode ends of the step
         :param infos: infos of the step
         :param new_obs: observations returned by the step
+        :return: ``None`` when no slot was truncated
         """
         truncated = np.array(
             [
@@ -369,7 +373,7 @@ class CoolmanPPO(CheckedLoadMixin, PPO):
             ]
         )
         if not truncated.any():
-            return
+            return None
         n_agents = self.n_agents
         copies = np.unique(np.nonzero(truncated)[0] // n_agents)
         group_obs = []
@@ -381,14 +385,56 @@ class CoolmanPPO(CheckedLoadMixin, PPO):
                     terminal_obs = np.zeros_like(new_obs[slot])
                 group_obs.append(terminal_obs if dones[slot] and terminal_obs is not None else new_obs[slot])
         # (n_copies_truncated * n_agents, *obs_shape), slot order inside each copy
-        obs_tensor = obs_as_tensor(np.stack(group_obs).astype(self.observation_space.dtype, copy=False), self.device)
+        return truncated, copies, np.stack(group_obs).astype(self.observation_space.dtype, copy=False)
+
+    def _buffer_values(self, predict: Any, observations: np.ndarray) -> np.ndarray:
+        """
+        Values of every buffered step in batches of whole steps (each step's slots are whole groups in slot order).
+
+        Shapes:
+            - observations: (n_steps, n_envs, *obs_shape)
+            - output: (n_steps, n_envs)
+
+        :param predict: ``policy.predict_values`` (target critic) or ``policy.predict_online_values``
+        :param observations: the buffer's observations, before ``get()`` flattens them
+        :return: one value per step and slot
+        """
+        n_steps, n_slots = observations.shape[:2]
+        values = np.zeros((n_steps, n_slots), dtype=np.float32)
+        # about 1024 rows per forward: big enough for the encoders' kernels, small enough for memory
+        steps_per_chunk = max(1, 1024 // n_slots)
         with th.no_grad():
-            terminal_values = self.policy.predict_values(obs_tensor)
-        # (n_copies_truncated * n_agents, 1) -> (n_copies_truncated, n_agents)
-        terminal_values = terminal_values.cpu().numpy().reshape(len(copies), n_agents)
-        for group, copy in enumerate(copies):
-            slots = slice(copy * n_agents, (copy + 1) * n_agents)
-            rewards[slots] += self.gamma * terminal_values[group] * truncated[slots]
+            for start in range(0, n_steps, steps_per_chunk):
+                stop = min(n_steps, start + steps_per_chunk)
+                # (chunk, n_slots, *obs_shape) -> (chunk * n_slots, *obs_shape)
+                chunk = observations[start:stop].reshape(-1, *observations.shape[2:])
+                # (chunk * n_slots, 1) -> (chunk, n_slots)
+                values[start:stop] = predict(obs_as_tensor(chunk, self.device)).cpu().numpy().reshape(stop - start, n_slots)
+        return values
+
+    def _fill_values(self, rollout_buffer: GroupedRolloutBuffer, truncations: list[tuple[int, Any]]) -> None:
+        """
+        The target critic's values of the whole rollout, in a few large batches instead of one small pass per step
+        (the target critic does not change during collection, so the values are the same), and the time-limit
+        bootstraps ``rewards += gamma * V_phi(terminal group)`` of the truncated groups, in one batch.
+
+        :param rollout_buffer: the filled buffer (values still zero)
+        :param truncations: ``(step, (truncated, copies, group_obs))`` of every step with a truncation
+        """
+        rollout_buffer.values[:] = self._buffer_values(self.policy.predict_values, rollout_buffer.observations)
+        if not truncations:
+            return
+        n_agents = self.n_agents
+        group_obs = np.concatenate([request[2] for _, request in truncations])
+        with th.no_grad():
+            terminal_values = self.policy.predict_values(obs_as_tensor(group_obs, self.device)).cpu().numpy().reshape(-1)
+        row = 0
+        for step, (truncated, copies, _) in truncations:
+            for copy in copies:
+                slots = slice(copy * n_agents, (copy + 1) * n_agents)
+                values = terminal_values[row : row + n_agents]
+                rollout_buffer.rewards[step, slots] += self.gamma * values * truncated[slots]
+                row += n_agents
 
     def collect_rollouts(
         self,
@@ -443,7 +489,8 @@ class CoolmanPPO(CheckedLoadMixin, PPO):
 
     def _collect_steps(self, env: VecEnv, callback: BaseCallback, rollout_buffer: RolloutBuffer, n_rollout_steps: int) -> bool:
         """
-        The step loop of SB3's ``collect_rollouts``: act, step the env, bootstrap truncations on whole groups, store.
+        The step loop of SB3's ``collect_rollouts``: act, step the env, store; then the target critic's values and the
+        truncation bootstraps on whole groups, batched over the rollout.
 
         :param env: the training environment
         :param callback: callback called at every step
@@ -452,6 +499,9 @@ class CoolmanPPO(CheckedLoadMixin, PPO):
         :return: False if the callback stopped the rollout
         """
         n_steps = 0
+        # CooLMAN: truncated groups to bootstrap once the rollout is in, and the placeholder values until then
+        truncations: list[tuple[int, Any]] = []
+        zero_values = th.zeros(env.num_envs, 1)
         while n_steps < n_rollout_steps:
             if self.use_sde and self.sde_sample_freq > 0 and n_steps % self.sde_sample_freq == 0:
                 # Sample a new noise matrix
@@ -460,8 +510,8 @@ class CoolmanPPO(CheckedLoadMixin, PPO):
             with th.no_grad():
                 # Convert to pytorch tensor
                 obs_tensor = obs_as_tensor(self._last_obs, self.device)  # type: ignore[arg-type]
-                # CooLMAN: the values are the target critic's, on every copy's group
-                actions, values, log_probs = self.policy(obs_tensor)
+                # CooLMAN: the actor alone; the target critic's values come in batches after the rollout
+                actions, log_probs = self.policy.act(obs_tensor)
             actions = actions.cpu().numpy()
 
             # CooLMAN: discrete actions only (checked in _setup_model), so there is nothing to rescale or clip
@@ -481,19 +531,23 @@ class CoolmanPPO(CheckedLoadMixin, PPO):
                 # Reshape in case of discrete action
                 actions = actions.reshape(-1, 1)
 
-            # CooLMAN: handle timeouts by bootstrapping with the critic on the whole group's terminal observations
-            self._bootstrap_truncations(rewards, dones, infos, new_obs)
+            # CooLMAN: timeouts are bootstrapped with the critic on the whole group's terminal observations
+            truncation = self._truncated_groups(dones, infos, new_obs)
+            if truncation is not None:
+                truncations.append((rollout_buffer.pos, truncation))
 
             rollout_buffer.add(
                 self._last_obs,  # type: ignore[arg-type]
                 actions,
                 rewards,
                 self._last_episode_starts,  # type: ignore[arg-type]
-                values,
+                zero_values,
                 log_probs,
             )
             self._last_obs = new_obs  # type: ignore[assignment]
             self._last_episode_starts = dones
+        # CooLMAN: the target critic's values and the truncation bootstraps, in a few large batches
+        self._fill_values(rollout_buffer, truncations)
         return True
 
     def train(self) -> None:
@@ -705,20 +759,7 @@ class CoolmanPPO(CheckedLoadMixin, PPO):
         for ``clip_range_vf``: computed once per update, in slot order of whole groups, without gradients.
         """
         buffer = self.rollout_buffer
-        observations = buffer.observations
-        n_steps, n_slots = buffer.buffer_size, buffer.n_envs
-        online_values = np.zeros((n_steps, n_slots), dtype=np.float32)
-        # a few steps at a time: rows (steps, n_slots) are whole groups in slot order
-        steps_per_chunk = max(1, self.batch_size // n_slots)
-        with th.no_grad():
-            for start in range(0, n_steps, steps_per_chunk):
-                stop = min(n_steps, start + steps_per_chunk)
-                # (chunk, n_slots, *obs_shape) -> (chunk * n_slots, *obs_shape)
-                chunk = observations[start:stop].reshape(-1, *observations.shape[2:])
-                values = self.policy.predict_online_values(obs_as_tensor(chunk, self.device))
-                # (chunk * n_slots, 1) -> (chunk, n_slots)
-                online_values[start:stop] = values.cpu().numpy().reshape(stop - start, n_slots)
-        buffer.set_online_values(online_values)
+        buffer.set_online_values(self._buffer_values(self.policy.predict_online_values, buffer.observations))
 
     def _record_critic_figures(
         self, rollout_data: Any, attention_entropies: list[float], online_values: Optional[th.Tensor] = None
