@@ -1,24 +1,28 @@
 """
-Training throughput: CoolmanPPO against SB3's PPO with the same encoder, on the same battle.
+Training throughput of every learner of the comparison, in float32 and on the fast path, side by side in one run.
 
-Learner agent-steps/s (vec env slots stepped per second, rollout collection and updates together) of
+Rows (the battle: ``make_battle_vec_env``, 8 v 8, map 12, ``n_envs`` 4 = 32 slots, random opponent, seed 0):
 
-1. ``CoolmanPPO("CnnPolicy")``: GridCNN actor, the critic's own GridCNN encoder, the heat-diffused critic over each
-   group of 8, the target critic, the grouped buffer;
-2. SB3 ``PPO`` with ``GridCNN`` and ``share_features_extractor=False``: its critic also has its own encoder, so this
-   is the like-for-like reference for the cost of the heat critic and the grouped buffer (goal: CoolmanPPO at
-   0.85 of it or better);
-3. SB3 ``PPO`` with ``GridCNN`` and its default shared encoder (one CNN for actor and critic), for scale.
+1. ``CoolmanPPO("CnnPolicy")``: GridCNN actor, the critic's own GridCNN, the heat-diffused critic, the target critic;
+2. SB3 ``PPO`` with ``GridCNN`` and separate actor/critic encoders (the like-for-like reference);
+3. SB3 ``PPO`` with ``GridCNN`` and one shared encoder;
+4. ``DGN("CnnPolicy")`` with its reference replay ratio (one 128-group update per stored joint transition);
+5. ``BattleDQN`` (SB3's DQN) with ``GridCNN``, the battle-8v8 preset's replay ratio.
 
-Same env (``make_battle_vec_env``: 8 v 8, map 12, ``n_envs`` 4 = 32 slots, random opponent, seed 0), same ``n_steps``,
-``batch_size``, ``n_epochs`` and seed. Each timed run builds a fresh env and model (not timed) and times
-``learn(rollouts * n_steps * 32)``; the time spent collecting rollouts is measured with a callback, the rest is the
-updates. Runs are interleaved and the order rotates every round, so that machine noise hits all three alike; the
-medians are reported, and the median of the per-round ratios (each CoolmanPPO run against the PPO runs of the same
-round). One untimed warm-up run of each configuration comes first. Usage::
+Columns (modes): ``fp32, 1 thread`` (the baseline: ``precision="fp32"``, GridCNN without autocast, Adam as SB3 builds
+it), ``fast, 1 thread`` (the defaults: ``precision="auto"``, which is bfloat16 autocast of the encoders on this CPU
+with AMX, fused Adam, the rollout changes; SB3's PPO/DQN get it through ``GridCNN(precision="auto")``), and
+``fast, 2 threads``. Every timed run builds a fresh env and model, warms it up (not timed), then times ``learn``;
+runs are interleaved and the order rotates every round so that machine noise hits all alike; medians are reported,
+and ratios are medians of per-round ratios.
 
-    python benchmarks/bench_train.py                    # writes benchmarks/results/bench_train.{md,json}
-    python benchmarks/bench_train.py --repeats 3 --rollouts 1 --no-write
+Also measured: the encoder's own cost (GridCNN forward and forward + backward on 1,024 observations, bf16, one
+thread), from which the bound on CoolmanPPO's throughput follows (see the report), and a small MLP env (PettingZoo
+MPE ``simple_spread``, N = 3, 8 copies) where the group critic's small ops, not encoders, are the cost: CoolmanPPO
+against SB3 PPO with the same networks, batch and one thread. Usage::
+
+    python benchmarks/bench_train.py                   # writes benchmarks/results/bench_train.{md,json}
+    python benchmarks/bench_train.py --repeats 1 --no-write
 """
 
 import argparse
@@ -36,241 +40,302 @@ import torch as th
 RESULTS_DIR = Path(__file__).resolve().parent / "results"
 N_AGENTS, N_OPPONENTS, MAP_SIZE, N_ENVS = 8, 8, 12, 4
 N_SLOTS = N_ENVS * N_AGENTS
-CONFIGS = ["CoolmanPPO", "PPO separate encoders", "PPO shared encoder"]
+CONFIGS = ["CoolmanPPO", "PPO separate encoders", "PPO shared encoder", "DGN", "DQN"]
+MODES = {"fp32, 1 thread": ("fp32", 1), "fast, 1 thread": ("auto", 1), "fast, 2 threads": ("auto", 2)}
+#: PPO-style hyperparameters of the battle rows (batch and epochs as the battle-8v8 presets; shorter rollouts)
+N_STEPS, BATCH_SIZE, N_EPOCHS = 64, 512, 4
 
 
-def make_model(name: str, n_steps: int, batch_size: int, n_epochs: int, seed: int, device: str) -> Any:
+def battle_env(seed: int) -> Any:
+    from sb3_coolman.envs import make_battle_vec_env
+
+    return make_battle_vec_env(n_envs=N_ENVS, seed=seed, n_agents=N_AGENTS, n_opponents=N_OPPONENTS, map_size=MAP_SIZE)
+
+
+def make_model(name: str, precision: str, seed: int) -> Any:
     """
-    A fresh model of configuration ``name`` on a fresh 8 v 8 battle vec env.
+    A fresh model of configuration ``name`` on a fresh battle.
 
     :param name: one of ``CONFIGS``.
-    :param n_steps: steps per slot and rollout.
-    :param batch_size: minibatch size in agent samples.
-    :param n_epochs: epochs per update.
+    :param precision: ``"fp32"`` (baseline) or ``"auto"`` (the fast path).
     :param seed: seed of the env and the model.
-    :param device: torch device.
     :return: the model.
     """
     from stable_baselines3 import PPO
 
+    from sb3_coolman.baselines import DGN, BattleDQN
     from sb3_coolman.common.torch_layers import GridCNN
     from sb3_coolman.coolman import CoolmanPPO
-    from sb3_coolman.envs import make_battle_vec_env
 
-    env = make_battle_vec_env(n_envs=N_ENVS, seed=seed, n_agents=N_AGENTS, n_opponents=N_OPPONENTS, map_size=MAP_SIZE)
-    hyperparameters = dict(n_steps=n_steps, batch_size=batch_size, n_epochs=n_epochs, seed=seed, device=device)
+    env = battle_env(seed)
+    fast = precision != "fp32"
+    # the baseline is Adam as SB3 builds it (a loop over tensors); the fast path leaves the project's default (fused)
+    baseline_adam = {} if fast else dict(optimizer_kwargs=dict(foreach=False, fused=False))
+    on_policy = dict(n_steps=N_STEPS, batch_size=BATCH_SIZE, n_epochs=N_EPOCHS, seed=seed, device="cpu")
+    grid = dict(features_extractor_class=GridCNN, features_extractor_kwargs=dict(precision=precision))
     if name == "CoolmanPPO":
-        return CoolmanPPO("CnnPolicy", env, **hyperparameters)
-    share = name == "PPO shared encoder"
-    policy_kwargs = dict(features_extractor_class=GridCNN, share_features_extractor=share)
-    return PPO("MlpPolicy", env, policy_kwargs=policy_kwargs, **hyperparameters)
+        return CoolmanPPO("CnnPolicy", env, precision=precision, policy_kwargs=baseline_adam, **on_policy)
+    if name.startswith("PPO"):
+        share = name == "PPO shared encoder"
+        return PPO("MlpPolicy", env, policy_kwargs=dict(**grid, share_features_extractor=share, **baseline_adam), **on_policy)
+    if name == "DGN":
+        # the battle-8v8 preset: reference replay ratio (store and train every third step, one update per stored group)
+        return DGN("CnnPolicy", env, precision=precision, learning_starts=0, buffer_size=20_000, seed=seed, device="cpu",
+                   policy_kwargs=baseline_adam)
+    # the battle-8v8 preset's DQN: batch 256, a gradient step every 4 env calls
+    return BattleDQN("MlpPolicy", env, learning_starts=0, buffer_size=20_000, batch_size=256, train_freq=4,
+                     learning_rate=1e-4, gamma=0.96, policy_kwargs=dict(**grid, **baseline_adam), seed=seed, device="cpu")
 
 
-def timed_learn(model: Any, total_timesteps: int) -> Dict[str, float]:
+def timed_learn(model: Any, warmup: int, total: int) -> Dict[str, float]:
     """
-    Time ``model.learn(total_timesteps)``.
+    ``model.learn(warmup)`` (not timed: first-call costs, replay buffers filling), then time ``learn(total)``.
 
-    :param model: a fresh model.
-    :param total_timesteps: agent samples to learn from.
-    :return: wall-clock seconds in all and collecting rollouts, this process's CPU seconds, agent-steps per wall-clock
-        second and per CPU second.
+    :return: wall-clock seconds, this process's CPU seconds, agent-steps per wall-clock second and per CPU second.
     """
-    from stable_baselines3.common.callbacks import BaseCallback
-
-    class RolloutTimer(BaseCallback):
-        def __init__(self) -> None:
-            super().__init__()
-            self.seconds, self._start = 0.0, 0.0
-
-        def _on_rollout_start(self) -> None:
-            self._start = time.perf_counter()
-
-        def _on_rollout_end(self) -> None:
-            self.seconds += time.perf_counter() - self._start
-
-        def _on_step(self) -> bool:
-            return True
-
-    timer = RolloutTimer()
+    model.learn(warmup)
     start, cpu_start = time.perf_counter(), time.process_time()
-    model.learn(total_timesteps, callback=timer)
+    model.learn(total, reset_num_timesteps=False)
     seconds, cpu_seconds = time.perf_counter() - start, time.process_time() - cpu_start
-    return dict(
-        seconds=seconds,
-        rollout_seconds=timer.seconds,
-        cpu_seconds=cpu_seconds,
-        agent_steps_per_s=model.num_timesteps / seconds,
-        agent_steps_per_cpu_s=model.num_timesteps / cpu_seconds,
-    )
+    return dict(seconds=seconds, cpu_seconds=cpu_seconds, agent_steps_per_s=total / seconds,
+                agent_steps_per_cpu_s=total / cpu_seconds)
 
 
-def run(args: argparse.Namespace, log: Callable[[str], None] = print) -> Dict[str, Any]:
-    """
-    All timed runs.
+def steps_of(name: str, rollouts: int) -> tuple[int, int]:
+    """(warm-up, timed) agent-steps of a configuration: whole rollouts for PPO, multiples of 3 env calls off-policy."""
+    if name in ("DGN", "DQN"):
+        return 24 * N_SLOTS, rollouts * 24 * N_SLOTS
+    return N_STEPS * N_SLOTS, rollouts * N_STEPS * N_SLOTS
 
-    :param args: the command line.
-    :param log: where progress lines go.
-    :return: per configuration, the list of ``timed_learn`` results in round order.
-    """
-    total_timesteps = args.rollouts * args.n_steps * N_SLOTS
-    runs: Dict[str, List[Dict[str, float]]] = {name: [] for name in CONFIGS}
-    for name in CONFIGS:
-        # warm-up, not recorded: first-call costs (imports, allocator, kernel selection) would land on round 1
-        model = make_model(name, args.n_steps, args.batch_size, args.n_epochs, args.seed, args.device)
-        timed_learn(model, args.n_steps * N_SLOTS)
-        model.env.close()
+
+def run_battle(args: argparse.Namespace, log: Callable[[str], None]) -> Dict[str, Dict[str, List[Dict[str, float]]]]:
+    runs = {name: {mode: [] for mode in MODES} for name in CONFIGS}
+    cells = [(name, mode) for name in CONFIGS for mode in MODES]
     for repeat in range(args.repeats):
-        order = CONFIGS[repeat % len(CONFIGS) :] + CONFIGS[: repeat % len(CONFIGS)]
-        for name in order:
-            model = make_model(name, args.n_steps, args.batch_size, args.n_epochs, args.seed, args.device)
-            result = timed_learn(model, total_timesteps)
+        shift = repeat % len(cells)
+        for name, mode in cells[shift:] + cells[:shift]:
+            precision, threads = MODES[mode]
+            th.set_num_threads(threads)
+            model = make_model(name, precision, args.seed)
+            warmup, total = steps_of(name, args.rollouts)
+            result = timed_learn(model, warmup, total)
             model.env.close()
-            runs[name].append(result)
-            log(
-                f"round {repeat + 1}/{args.repeats} {name}: {result['agent_steps_per_s']:.0f} agent-steps/s, "
-                f"{result['agent_steps_per_cpu_s']:.0f} per CPU second"
-            )
+            runs[name][mode].append(result)
+            log(f"round {repeat + 1}/{args.repeats} {name} [{mode}]: {result['agent_steps_per_s']:.0f} agent-steps/s")
+    th.set_num_threads(1)
     return runs
 
 
-PAIRS = {
-    "coolman_over_ppo_separate": ("CoolmanPPO", "PPO separate encoders"),
-    "coolman_over_ppo_shared": ("CoolmanPPO", "PPO shared encoder"),
-    "ppo_separate_over_ppo_shared": ("PPO separate encoders", "PPO shared encoder"),
-}
-MEASURES = {"agent_steps_per_s": "wall clock", "agent_steps_per_cpu_s": "CPU time"}
+def encoder_costs(repeats: int = 7) -> Dict[str, float]:
+    """Milliseconds of GridCNN on 1,024 battle observations, one thread: forward and forward + backward, fp32 and bf16."""
+    from gymnasium import spaces
+
+    from sb3_coolman.common.torch_layers import GridCNN
+
+    th.set_num_threads(1)
+    space = spaces.Box(0.0, 2.0, shape=(13, 13, 9))
+    observations = th.rand(1024, 13, 13, 9)
+    costs = {}
+    for precision in ("fp32", "bf16"):
+        encoder = GridCNN(space, precision=precision)
+        for kind in ("forward", "forward_backward"):
+            times = []
+            for _ in range(repeats + 2):
+                start = time.perf_counter()
+                if kind == "forward":
+                    with th.no_grad():
+                        encoder(observations)
+                else:
+                    encoder(observations).sum().backward()
+                times.append(time.perf_counter() - start)
+            costs[f"{precision}_{kind}_ms"] = 1000 * statistics.median(times[2:])
+    return costs
 
 
-def summarise(runs: Dict[str, List[Dict[str, float]]]) -> Dict[str, Any]:
-    """Per measure (wall clock, CPU time): medians, ratios of medians and medians of per-round ratios."""
-    summary: Dict[str, Any] = {}
-    for measure in MEASURES:
-        values = {name: [r[measure] for r in results] for name, results in runs.items()}
-        median = {name: statistics.median(v) for name, v in values.items()}
-        summary[measure] = dict(
-            median=median,
-            ratio_of_medians={key: median[a] / median[b] for key, (a, b) in PAIRS.items()},
-            median_of_round_ratios={
-                key: statistics.median(x / y for x, y in zip(values[a], values[b])) for key, (a, b) in PAIRS.items()
-            },
-        )
-    summary["median_update_share"] = {
-        name: statistics.median(1 - r["rollout_seconds"] / r["seconds"] for r in results) for name, results in runs.items()
-    }
-    return summary
+def mpe_env(n_copies: int = 8) -> Any:
+    """MPE simple_spread (N = 3, 25 steps, discrete actions) as SuperSuit's SB3 vec env of 3 * n_copies slots."""
+    import supersuit as ss
+
+    try:
+        from mpe2 import simple_spread_v4 as simple_spread
+    except ImportError:  # older PettingZoo ships MPE itself
+        from pettingzoo.mpe import simple_spread_v3 as simple_spread
+    env = simple_spread.parallel_env(N=3, max_cycles=25, continuous_actions=False)
+    return ss.concat_vec_envs_v1(ss.pettingzoo_env_to_vec_env_v1(env), n_copies, num_cpus=0, base_class="stable_baselines3")
+
+
+def run_mpe(args: argparse.Namespace, log: Callable[[str], None]) -> Dict[str, List[Dict[str, float]]]:
+    """CoolmanPPO against SB3 PPO on simple_spread: the same MLP networks (64, 64), batch and epochs, one thread."""
+    from stable_baselines3 import PPO
+
+    from sb3_coolman.coolman import CoolmanPPO
+
+    th.set_num_threads(1)
+    hyper = dict(n_steps=128, batch_size=384, n_epochs=4, device="cpu")
+    runs: Dict[str, List[Dict[str, float]]] = {"CoolmanPPO": [], "PPO": []}
+    order = list(runs)
+    for repeat in range(args.repeats):
+        for name in order[repeat % 2 :] + order[: repeat % 2]:
+            env = mpe_env()
+            if name == "CoolmanPPO":
+                model = CoolmanPPO("MlpPolicy", env, n_agents=3, **hyper)
+            else:
+                model = PPO("MlpPolicy", env, **hyper)
+            result = timed_learn(model, 128 * env.num_envs, 4 * 128 * env.num_envs)
+            runs[name].append(result)
+            log(f"round {repeat + 1}/{args.repeats} simple_spread {name}: {result['agent_steps_per_s']:.0f} agent-steps/s")
+    return runs
+
+
+def median_ratio(first: List[Dict[str, float]], second: List[Dict[str, float]], key: str = "agent_steps_per_s") -> float:
+    return statistics.median(a[key] / b[key] for a, b in zip(first, second))
+
+
+def summarise(battle: Dict[str, Any], mpe: Dict[str, Any], costs: Dict[str, float]) -> Dict[str, Any]:
+    median = {name: {mode: statistics.median(r["agent_steps_per_s"] for r in runs) for mode, runs in modes.items()}
+              for name, modes in battle.items()}
+    speedup = {name: {mode: median_ratio(modes[mode], modes["fp32, 1 thread"]) for mode in MODES}
+               for name, modes in battle.items()}
+    coolman_over_separate = {mode: median_ratio(battle["CoolmanPPO"][mode], battle["PPO separate encoders"][mode])
+                             for mode in MODES}
+    # the encoders' floor: per agent-step, n_epochs fwd+bwd of 2 encoders (actor, critic) in training, plus one forward
+    # of each in the rollout (actor per step, target critic batched afterwards); bf16 costs of one core
+    core_ms_per_step = (N_EPOCHS * 2 * costs["bf16_forward_backward_ms"] + 2 * costs["bf16_forward_ms"]) / 1024
+    bound_two_cores = 2 * 1000 / core_ms_per_step
+    bound_one_core = 1000 / core_ms_per_step
+    return dict(
+        median_agent_steps_per_s=median,
+        speedup_over_fp32_one_thread=speedup,
+        coolman_over_ppo_separate=coolman_over_separate,
+        encoder_costs_ms=costs,
+        core_ms_per_agent_step=core_ms_per_step,
+        bound_agent_steps_per_s=dict(one_core=bound_one_core, two_cores=bound_two_cores),
+        share_of_bound=dict(one_thread=median["CoolmanPPO"]["fast, 1 thread"] / bound_one_core,
+                            two_threads=median["CoolmanPPO"]["fast, 2 threads"] / bound_two_cores),
+        mpe_median=({name: statistics.median(r["agent_steps_per_s"] for r in runs) for name, runs in mpe.items()}
+                    if mpe else {}),
+        mpe_coolman_over_ppo=median_ratio(mpe["CoolmanPPO"], mpe["PPO"]) if mpe else None,
+    )
+
+
+GOALS = {"CoolmanPPO": 4.0, "DGN": 4.0, "DQN": 3.0}
 
 
 def markdown(results: Dict[str, Any]) -> str:
-    """The committed report."""
-    machine, settings, summary = results["machine"], results["settings"], results["summary"]
-    load_start, load_end = machine["load_average_1_5_15_min_at_start"][0], machine["load_average_1_5_15_min_at_end"][0]
+    machine, summary = results["machine"], results["summary"]
+    median, speedup = summary["median_agent_steps_per_s"], summary["speedup_over_fp32_one_thread"]
     lines = [
-        "# Training throughput: CoolmanPPO against SB3 PPO with the same GridCNN",
+        "# Training throughput: float32 against the fast path",
         "",
-        f"Command: `{results['command']}` ({settings['repeats']} interleaved rounds, order rotated each round, medians; "
-        f"{machine['cpu_count']} CPUs, {machine['processor']}, Python {machine['python']}, torch {machine['torch']} with "
-        f"{machine['torch_threads']} thread(s), stable-baselines3 {machine['stable_baselines3']}, "
-        f"device {settings['device']}; load average {load_start:.1f} at the start, {load_end:.1f} at the end).",
+        f"Command: `{results['command']}` ({results['settings']['repeats']} interleaved rounds, order rotated, medians; "
+        f"{machine['cpu_count']} CPUs ({machine['cpu_flags']}), Python {machine['python']}, torch {machine['torch']}, "
+        f"stable-baselines3 {machine['stable_baselines3']}; load average {machine['load_start'][0]:.1f} at the start, "
+        f"{machine['load_end'][0]:.1f} at the end; commit {results['commit']}).",
         "",
-        f"Env: `make_battle_vec_env(n_envs={N_ENVS}, n_agents={N_AGENTS}, n_opponents={N_OPPONENTS}, map_size={MAP_SIZE})` "
-        f"({N_SLOTS} slots, random opponent, 500-step battles). All three: n_steps {settings['n_steps']}, batch_size "
-        f"{settings['batch_size']}, n_epochs {settings['n_epochs']}, seed {settings['seed']}, other arguments at their "
-        f"defaults; each run times `learn({settings['rollouts']} x {settings['n_steps']} x {N_SLOTS})` "
-        f"= {settings['total_timesteps']} agent-steps, rollouts and updates together.",
+        f"Battle: `make_battle_vec_env(n_envs={N_ENVS}, n_agents={N_AGENTS}, n_opponents={N_OPPONENTS}, map_size={MAP_SIZE})`"
+        f", random opponent. PPO rows: n_steps {N_STEPS}, batch {BATCH_SIZE}, {N_EPOCHS} epochs, "
+        f"{results['settings']['rollouts']} timed rollouts after one warm-up rollout. DGN: the reference replay ratio "
+        "(every third step stored, one 128-group update per stored joint transition); DQN: batch 256 every 4 env calls "
+        "(the battle-8v8 preset); both time 24 x rollouts env calls after 24 warm-up calls. Agent-steps per wall-clock "
+        "second.",
         "",
-        "Two measures: learner agent-steps per wall-clock second (what a user waits for), and per CPU second of this "
-        "process (`time.process_time`; the env runs in-process and torch uses one thread, so this is the work done, "
-        "and it does not count the time other jobs on shared CPUs take away).",
-        "",
-        "| configuration | agent-steps/s, wall clock (median) | agent-steps per CPU s (median) | time in updates | "
-        "wall-clock runs |",
-        "| --- | ---: | ---: | ---: | --- |",
+        "| learner | " + " | ".join(MODES) + " | speed-up, fast 1 thread | speed-up, fast 2 threads | goal |",
+        "| --- |" + " ---: |" * (len(MODES) + 3),
     ]
     for name in CONFIGS:
-        runs = ", ".join(f"{r['agent_steps_per_s']:,.0f}" for r in results["runs"][name])
-        lines.append(
-            f"| {name} | {summary['agent_steps_per_s']['median'][name]:,.0f} | "
-            f"{summary['agent_steps_per_cpu_s']['median'][name]:,.0f} | {summary['median_update_share'][name]:.0%} | {runs} |"
-        )
+        goal = GOALS.get(name)
+        cells = [f"{median[name][mode]:,.0f}" for mode in MODES]
+        best = max(speedup[name]["fast, 1 thread"], speedup[name]["fast, 2 threads"])
+        verdict = "" if goal is None else f">= {goal:.0f}x: {'met' if best >= goal else 'not met'} ({best:.2f}x)"
+        lines.append(f"| {name} | " + " | ".join(cells) + f" | {speedup[name]['fast, 1 thread']:.2f}x | "
+                     f"{speedup[name]['fast, 2 threads']:.2f}x | {verdict} |")
+    ratio = summary["coolman_over_ppo_separate"]
+    costs = summary["encoder_costs_ms"]
+    bound = summary["bound_agent_steps_per_s"]
+    share = summary["share_of_bound"]
     lines += [
         "",
-        "| ratio | wall clock, of medians | wall clock, median of per-round ratios | CPU time, of medians | "
-        "CPU time, median of per-round ratios |",
-        "| --- | ---: | ---: | ---: | ---: |",
+        "Speed-ups are medians of per-round ratios against the same learner's `fp32, 1 thread` run of that round.",
+        "",
+        "CoolmanPPO / PPO with separate encoders, same mode (goal >= 0.9 under the same precision): "
+        + ", ".join(f"{mode}: **{value:.2f}**" for mode, value in ratio.items()) + ".",
+        "",
+        "## The bound",
+        "",
+        f"GridCNN (Table 3's encoder) on 1,024 observations, one thread: float32 forward {costs['fp32_forward_ms']:.0f} ms, "
+        f"forward + backward {costs['fp32_forward_backward_ms']:.0f} ms; bfloat16 forward {costs['bf16_forward_ms']:.0f} ms, "
+        f"forward + backward {costs['bf16_forward_backward_ms']:.0f} ms. Per agent-step CoolmanPPO runs {N_EPOCHS} epochs of "
+        "forward + backward through two encoders (actor and critic) and one forward of each in the rollout: "
+        f"{summary['core_ms_per_agent_step']:.2f} core-ms, so the encoders alone cap it at {bound['one_core']:,.0f} "
+        f"agent-steps/s on one core and {bound['two_cores']:,.0f} on two. Measured: {share['one_thread']:.0%} of the "
+        f"one-core bound with one thread, {share['two_threads']:.0%} of the two-core bound with two (goal 80%). The "
+        "rest is the battle and the opponent, the heat critic, the losses and Adam, and, with two threads, the "
+        "battle's single-threaded share and the threads' synchronisation on small ops.",
+        "",
+        "What moves the bound: it is proportional to `n_epochs` (4 here, SB3's default 10 would cut it by 2.4x) and to "
+        "the number of encoders: `share_features_extractor=True` (one encoder for actor and critic) halves the "
+        "encoder work, at the cost of value gradients steering the actor's features.",
+        "",
     ]
-    labels = {
-        "coolman_over_ppo_separate": "CoolmanPPO / PPO separate encoders",
-        "coolman_over_ppo_shared": "CoolmanPPO / PPO shared encoder",
-        "ppo_separate_over_ppo_shared": "PPO separate / PPO shared",
-    }
-    for key, label in labels.items():
-        cells = [
-            f"{summary[measure][kind][key]:.2f}"
-            for measure in MEASURES
-            for kind in ("ratio_of_medians", "median_of_round_ratios")
+    if summary["mpe_coolman_over_ppo"] is not None:
+        mpe = summary["mpe_median"]
+        value = summary["mpe_coolman_over_ppo"]
+        lines += [
+            "## A small MLP env: MPE simple_spread (N = 3)",
+            "",
+            "8 copies (24 slots), n_steps 128, batch 384, 4 epochs, MLP (64, 64) actor and critic, one thread, 4 timed "
+            f"rollouts after one warm-up: CoolmanPPO {mpe['CoolmanPPO']:,.0f} agent-steps/s, SB3 PPO {mpe['PPO']:,.0f}; "
+            f"ratio **{value:.2f}** (goal >= 0.8: {'met' if value >= 0.8 else 'not met'}).",
+            "",
         ]
-        lines.append(f"| {label} | " + " | ".join(cells) + " |")
-    wall = summary["agent_steps_per_s"]["ratio_of_medians"]["coolman_over_ppo_separate"]
-    cpu = summary["agent_steps_per_cpu_s"]["ratio_of_medians"]["coolman_over_ppo_separate"]
     lines += [
+        "## Threads",
         "",
-        "Goal: CoolmanPPO at >= 0.85 of the separate-encoder PPO (the heat critic, the target critic and the grouped "
-        f"buffer cost at most 15%). Wall clock: **{wall:.2f}** ({'met' if wall >= 0.85 else 'not met'}); CPU time: "
-        f"**{cpu:.2f}** ({'met' if cpu >= 0.85 else 'not met'}).",
-        "",
-        "PPO with separate encoders is the like-for-like reference: CoolmanPPO's critic has its own GridCNN as well (the "
-        "paper's design, and the default, so that value gradients do not steer the actor's features). The ratio PPO "
-        "separate / PPO shared is the cost of that second CNN alone.",
+        "Two threads speed up one training alone on an idle machine (the `fast, 2 threads` column), but two trainings "
+        "at a time with one thread each do more work in all, and on a busy machine two intra-op threads stall each "
+        "other's small ops (the heat critic at N = 1000 was measured at 160 ms with one thread and 1-3 s with two "
+        "while other work ran). `examples/train.py` and `tuning/tune.py` therefore default to one thread "
+        "(`--num-threads 0`: all cores).",
         "",
     ]
     return "\n".join(lines)
 
 
+def cpu_flags() -> str:
+    from sb3_coolman.common.precision import cpu_has_native_bf16
+
+    return "native bfloat16" if cpu_has_native_bf16() else "no native bfloat16"
+
+
 def main(argv: List[str] = None) -> Dict[str, Any]:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--n-steps", type=int, default=64, help="steps per slot and rollout")
-    parser.add_argument("--batch-size", type=int, default=512, help="minibatch size in agent samples (multiple of 8)")
-    parser.add_argument("--n-epochs", type=int, default=4)
-    parser.add_argument("--rollouts", type=int, default=2, help="rollouts (and updates) per timed run")
-    parser.add_argument("--repeats", type=int, default=5, help="timed runs per configuration (median reported)")
-    parser.add_argument("--threads", type=int, default=1, help="torch intra-op threads")
-    parser.add_argument("--device", default="cpu")
+    parser.add_argument("--rollouts", type=int, default=2, help="timed rollouts per run")
+    parser.add_argument("--repeats", type=int, default=3, help="timed runs per cell (median reported)")
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--no-mpe", action="store_true", help="skip the simple_spread rows")
     parser.add_argument("--no-write", action="store_true", help="print only, do not write benchmarks/results")
     args = parser.parse_args(argv)
-    th.set_num_threads(args.threads)
+
+    import subprocess
 
     import stable_baselines3
 
     load_start = os.getloadavg()
-    runs = run(args)
+    costs = encoder_costs()
+    battle = run_battle(args, print)
+    mpe = {} if args.no_mpe else run_mpe(args, print)
     load_end = os.getloadavg()
-    command = "python benchmarks/bench_train.py" + ("" if not argv else " " + " ".join(argv))
+    commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True,
+                            cwd=Path(__file__).parent).stdout.strip() or "unknown"
     results = dict(
-        command=command,
-        machine=dict(
-            platform=platform.platform(),
-            processor=platform.processor() or platform.machine(),
-            cpu_count=os.cpu_count(),
-            python=platform.python_version(),
-            torch=th.__version__,
-            stable_baselines3=stable_baselines3.__version__,
-            torch_threads=th.get_num_threads(),
-            load_average_1_5_15_min_at_start=list(load_start),
-            load_average_1_5_15_min_at_end=list(load_end),
-        ),
-        settings=dict(
-            n_steps=args.n_steps,
-            batch_size=args.batch_size,
-            n_epochs=args.n_epochs,
-            rollouts=args.rollouts,
-            total_timesteps=args.rollouts * args.n_steps * N_SLOTS,
-            repeats=args.repeats,
-            device=args.device,
-            seed=args.seed,
-        ),
-        runs=runs,
-        summary=summarise(runs),
+        command="python benchmarks/bench_train.py" + ("" if not argv else " " + " ".join(argv)),
+        commit=commit,
+        machine=dict(platform=platform.platform(), cpu_count=os.cpu_count(), cpu_flags=cpu_flags(),
+                     python=platform.python_version(), torch=th.__version__,
+                     stable_baselines3=stable_baselines3.__version__, load_start=list(load_start), load_end=list(load_end)),
+        settings=dict(rollouts=args.rollouts, repeats=args.repeats, seed=args.seed),
+        runs=dict(battle=battle, mpe=mpe),
+        summary=summarise(battle, mpe, costs),
     )
     report = markdown(results)
     print(report)
