@@ -1,4 +1,4 @@
-"""The MAgent battle of the CooLMAN paper: the PettingZoo env, its opponents and the SB3 vec env."""
+"""The MAgent battle of the CooLMAN paper (env, opponents, SB3 vec env), and any PettingZoo env as an SB3 vec env."""
 
 from sb3_coolman.envs.battle import (
     DEFAULT_REWARD_ARGS,
@@ -22,6 +22,13 @@ from sb3_coolman.envs.opponents import (
     make_opponent,
     register_opponent,
 )
+from sb3_coolman.envs.parallel_vec_env import (
+    ParallelVecEnv,
+    default_team_of,
+    group_agents_into_teams,
+    magent_position_channels,
+    make_parallel_vec_env,
+)
 from sb3_coolman.envs.vec_env import BattleVecEnv, BattleVecMonitor, BlackDeathWrapper, make_battle_vec_env
 
 __all__ = [
@@ -36,13 +43,18 @@ __all__ = [
     "BlackDeathWrapper",
     "Opponent",
     "OpponentInputs",
+    "ParallelVecEnv",
     "PolicyOpponent",
     "RandomOpponent",
     "ScriptedOpponent",
     "TeammateBitsVecEnv",
+    "default_team_of",
+    "group_agents_into_teams",
     "load_policy",
+    "magent_position_channels",
     "make_battle_vec_env",
     "make_opponent",
+    "make_parallel_vec_env",
     "min_map_size",
     "positions_from_observations",
     "register_opponent",

@@ -3,11 +3,10 @@ The battle as a parameter-shared Stable-Baselines3 ``VecEnv``: one vec slot per 
 
 Data flow::
 
-    BattleEnv (learner team only)
-      -> BlackDeathWrapper (respawn=False only: dead slots stay until the episode ends)
-      -> supersuit.pettingzoo_env_to_vec_env_v1          one vec slot per learner
-      -> supersuit.concat_vec_envs_v1(n_envs, base_class="stable_baselines3")
-      -> BattleVecEnv (seed forwarding, TimeLimit.truncated, deaths that end a unit's return, n_agents, n_envs)
+    BattleEnv (learner team only; n_envs cloudpickle copies)
+      -> ParallelVecEnv (the general path of make_parallel_vec_env: one vec slot per learner, black death for
+         respawn=False, seeding, terminal observations, auto-reset; n_agents, n_envs, slot_groups, position_channels)
+      -> BattleVecEnv (the battle's time limits, "battle" infos on every slot, deaths that end a unit's return)
       -> BattleVecMonitor (VecMonitor whose episodes are battles, not units)
 
 Conventions:
@@ -20,7 +19,8 @@ Conventions:
   ``alive=False``, with the agent's last view in ``infos[i]["terminal_observation"]``; afterwards zero observation,
   reward 0, ``alive=False``; its ``done`` stays False until the copy's episode ends (plain SB3 algorithms thus see a
   dead slot as a zero-reward, zero-observation continuation; CooLMAN reads ``alive``/the zero observation).
-  SuperSuit's ``black_death_v3`` is not used: it segfaults the engine at the time limit.
+  SuperSuit's ``black_death_v3`` is not used: it segfaults the engine at the time limit; the black death is
+  :class:`~sb3_coolman.envs.parallel_vec_env.ParallelVecEnv`'s, the one every PettingZoo env gets.
 - ``respawn=True`` with ``death_ends_return=True`` (the default): the step a unit dies is terminal for that unit's
   return. The slot reports ``done=True``, ``infos[i]["unit_ended"] = True``, ``TimeLimit.truncated = False`` and an
   all-zero ``terminal_observation`` (the unit is dead), while the returned observation is already its replacement's
@@ -42,19 +42,21 @@ Conventions:
 import time
 from typing import Any, Dict, List, Optional, Sequence
 
+import cloudpickle
 import numpy as np
-import supersuit as ss
 from pettingzoo.utils.wrappers import BaseParallelWrapper
 from stable_baselines3.common.vec_env import VecEnv, VecEnvWrapper, VecMonitor
-from stable_baselines3.common.vec_env.base_vec_env import VecEnvIndices, VecEnvObs, VecEnvStepReturn
+from stable_baselines3.common.vec_env.base_vec_env import VecEnvObs, VecEnvStepReturn
 
 from sb3_coolman.envs.battle import POSITION_CHANNELS, BattleEnv
+from sb3_coolman.envs.parallel_vec_env import ParallelVecEnv
 
 
 class BlackDeathWrapper(BaseParallelWrapper):
     """
     Keeps every learner of a :class:`BattleEnv` with ``respawn=False`` in ``agents`` until the episode ends, which
-    SuperSuit's ``pettingzoo_env_to_vec_env_v1`` needs (it refuses envs whose agents die).
+    SuperSuit's ``pettingzoo_env_to_vec_env_v1`` needs (it refuses envs whose agents die). :func:`make_battle_vec_env`
+    no longer uses it (its vec env does the black death itself); it is kept for users of SuperSuit's chain.
 
     A dead agent's slot: on the death step, zero observation, the env's reward (with the dead penalty), not done,
     ``alive=False``, ``died=True`` and its last view in ``info["terminal_observation"]``; then zero observation,
@@ -115,71 +117,28 @@ class BlackDeathWrapper(BaseParallelWrapper):
 
 class BattleVecEnv(VecEnvWrapper):
     """
-    The project's layer over SuperSuit's SB3 vec env of battles: seeding that works with ``PPO(seed=...)``
-    (SuperSuit's ``ConcatVecEnv`` has no ``seed``), ``TimeLimit.truncated`` (SuperSuit merges truncation into
-    ``dones``), and the ``n_agents``/``n_envs``/``position_channels`` attributes (the last tells
-    :class:`~sb3_coolman.CoolmanPPO`'s critic where an agent's map position is in its observation).
+    The battle's layer over the general :class:`~sb3_coolman.envs.parallel_vec_env.ParallelVecEnv` (which does the
+    slots, black death, seeding through ``seed()``/``reset()`` and ``terminal_observation``): the battle's own reading of
+    time limits (``TimeLimit.truncated`` only at ``max_cycles`` without a wipe-out, for live agents), the ``"battle"``
+    statistics on every slot of a finished copy (dead slots included), and deaths that end a unit's return (respawn).
 
-    :param venv: ``concat_vec_envs_v1(..., base_class="stable_baselines3")`` of ``pettingzoo_env_to_vec_env_v1``.
-    :param n_agents: learners per battle copy.
-    :param seed: seed of the first reset.
+    :param venv: a :class:`ParallelVecEnv` of :class:`BattleEnv` copies (learner team only).
     :param respawn: whether the battles replace dead units (``BattleEnv(respawn=...)``).
     :param death_ends_return: with ``respawn``, end a dying unit's return at its death step (see the module docstring).
     """
 
-    def __init__(
-        self,
-        venv: VecEnv,
-        n_agents: int,
-        seed: Optional[int] = None,
-        respawn: bool = False,
-        death_ends_return: bool = True,
-    ) -> None:
+    def __init__(self, venv: ParallelVecEnv, respawn: bool = False, death_ends_return: bool = True) -> None:
         super().__init__(venv)
-        if self.num_envs % n_agents:
-            raise ValueError(f"{self.num_envs} vec slots are not a whole number of {n_agents}-agent copies.")
         if not isinstance(death_ends_return, (bool, np.bool_)):
             raise ValueError(f"death_ends_return must be True or False, got {death_ends_return!r}.")
-        self.n_agents = n_agents
-        self.n_envs = self.num_envs // n_agents
-        self.position_channels = POSITION_CHANNELS
         self.respawn = bool(respawn)
         self.death_ends_return = bool(death_ends_return)
         self._zero_observation = np.zeros(self.observation_space.shape, dtype=self.observation_space.dtype)
-        self._pending_seed = seed
 
     @property
     def battle_envs(self) -> List[BattleEnv]:
         """The ``n_envs`` :class:`BattleEnv` copies, in copy order (copy ``c`` holds slots ``c * n_agents ...``)."""
-        # SB3 wrapper -> ConcatVecEnv -> one MarkovVectorEnv per copy -> (BlackDeathWrapper ->) BattleEnv
-        return [markov_env.par_env.unwrapped for markov_env in self.venv.venv.vec_envs]
-
-    def _battle_env_of_slots(self, indices: VecEnvIndices) -> List[BattleEnv]:
-        battle_envs = self.battle_envs
-        slots_per_copy = self.num_envs // len(battle_envs)
-        return [battle_envs[slot // slots_per_copy] for slot in self._get_indices(indices)]
-
-    def get_attr(self, attr_name: str, indices: VecEnvIndices = None) -> List[Any]:
-        """The attribute of the :class:`BattleEnv` copy of each slot (SuperSuit's vec env has no ``get_attr``)."""
-        return [getattr(env, attr_name) for env in self._battle_env_of_slots(indices)]
-
-    def set_attr(self, attr_name: str, value: Any, indices: VecEnvIndices = None) -> None:
-        """Set the attribute on the :class:`BattleEnv` copy of each slot."""
-        for env in self._battle_env_of_slots(indices):
-            setattr(env, attr_name, value)
-
-    def env_method(self, method_name: str, *method_args, indices: VecEnvIndices = None, **method_kwargs) -> List[Any]:
-        """Call the method of the :class:`BattleEnv` copy of each slot."""
-        return [getattr(env, method_name)(*method_args, **method_kwargs) for env in self._battle_env_of_slots(indices)]
-
-    def get_images(self) -> Sequence[Optional[np.ndarray]]:
-        """One frame per slot: its copy's ``render()`` (needs ``render_mode="rgb_array"``)."""
-        frames = [env.render() for env in self.battle_envs]
-        return [frames[slot // self.n_agents] for slot in range(self.num_envs)]
-
-    def render(self, mode: Optional[str] = None) -> Optional[np.ndarray]:
-        """The first copy's frame, (H, W, 3) uint8 with ``render_mode="rgb_array"``."""
-        return self.battle_envs[0].render()
+        return [env.unwrapped for env in self.venv.envs]
 
     def seed(self, seed: Optional[int] = None) -> Sequence[Optional[int]]:
         """
@@ -188,23 +147,25 @@ class BattleVecEnv(VecEnvWrapper):
         :param seed: the seed (``None``: unseeded).
         :return: the seed of each slot's copy.
         """
-        if seed is not None and (isinstance(seed, bool) or not isinstance(seed, (int, np.integer))):
-            raise ValueError(f"seed must be an integer or None, got {seed!r}.")
-        self._pending_seed = None if seed is None else int(seed)
-        if seed is None:
-            return [None] * self.num_envs
-        return [int(seed) + slot // self.n_agents for slot in range(self.num_envs)]
+        return self.venv.seed(seed)
 
     def reset(self) -> VecEnvObs:
-        seed, self._pending_seed = self._pending_seed, None
-        # CooLMAN: SuperSuit's SB3 wrapper would call ConcatVecEnv.seed (missing); seed the concat env's reset directly
-        observations, reset_infos = self.venv.venv.reset(seed=seed)
-        self.venv.reset_infos = reset_infos
-        self.reset_infos = reset_infos
+        observations = self.venv.reset()
+        self.reset_infos = self.venv.reset_infos
         return observations
 
     def step_wait(self) -> VecEnvStepReturn:
         observations, rewards, dones, infos = self.venv.step_wait()
+        if dones.any():
+            slots_per_copy = self.venv.slots_per_copy
+            for copy in np.unique(np.flatnonzero(dones) // slots_per_copy):
+                # BattleEnv gives the statistics to the agents it returned (at least the last to die); dead slots
+                # get them too (the copy has already been reset, so they are read from the infos)
+                copy_infos = infos[copy * slots_per_copy : (copy + 1) * slots_per_copy]
+                battle = next((info["battle"] for info in copy_infos if "battle" in info), None)
+                for info in copy_infos:
+                    if "battle" not in info and battle is not None:
+                        info["battle"] = dict(battle)
         for slot in np.flatnonzero(dones):
             info = infos[slot]
             battle = info.get("battle")
@@ -293,15 +254,19 @@ def make_battle_vec_env(
     """
     if isinstance(n_envs, bool) or not isinstance(n_envs, (int, np.integer)) or n_envs < 1:
         raise ValueError(f"n_envs must be a positive integer, got {n_envs!r}.")
-    env = BattleEnv(**battle_kwargs)
-    parallel_env = env if env.respawn else BlackDeathWrapper(env)
-    markov_env = ss.pettingzoo_env_to_vec_env_v1(parallel_env)
-    # cloudpickle copies: every copy rebuilds its BattleEnv from its arguments and makes its RNGs at reset
-    concat_env = ss.concat_vec_envs_v1(markov_env, int(n_envs), num_cpus=0, base_class="stable_baselines3")
-    vec_env: VecEnv = BattleVecEnv(
-        concat_env, n_agents=env.n_agents, seed=seed, respawn=env.respawn, death_ends_return=death_ends_return
-    )
-    env.close()
+    prototype = BattleEnv(**battle_kwargs)  # checks the arguments once, before any copy is made
+    respawn = prototype.respawn
+    payload = cloudpickle.dumps(prototype)
+    prototype.close()
+
+    def env_fn() -> BattleEnv:
+        # a cloudpickle copy rebuilds its BattleEnv from its arguments (EzPickle; a custom opponent object is copied too)
+        # and makes its RNGs at reset, so copies never share streams
+        return cloudpickle.loads(payload)
+
+    # the general path: the learner team is the env's only team, so a copy is one critic group
+    parallel_env = ParallelVecEnv(env_fn, n_envs=int(n_envs), seed=seed, position_channels=POSITION_CHANNELS)
+    vec_env: VecEnv = BattleVecEnv(parallel_env, respawn=respawn, death_ends_return=death_ends_return)
     if monitor:
         vec_env = BattleVecMonitor(vec_env)
     return vec_env
