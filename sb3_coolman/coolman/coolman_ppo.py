@@ -244,9 +244,22 @@ class CoolmanPPO(PPO):
 
     @staticmethod
     def _env_n_agents(env: Any) -> Optional[int]:
-        """The env's own ``n_agents`` attribute (agents per copy), ``None`` when it has none."""
+        """
+        The env's own ``n_agents`` attribute (agents per group), ``None`` when it has none.
+
+        :raises ValueError: when the env says that its groups differ in size (``group_sizes``, as
+            :func:`~sb3_coolman.envs.make_parallel_vec_env` sets it for teams of unequal sizes)
+        """
+        group_sizes = getattr(env, "group_sizes", None)  # VecEnvWrapper forwards attribute lookups to the wrapped env
+        if group_sizes is not None and len(set(group_sizes)) > 1:
+            raise ValueError(
+                f"The env's learning teams have unequal sizes {tuple(group_sizes)}, but CoolmanPPO's critic groups slots "
+                "as slot = group * n_agents + agent and needs one group size. Build the env with "
+                "make_parallel_vec_env(..., pad_teams=True) (the smaller teams get permanently dead slots), or let one "
+                "team learn: learning_teams=[team] with an opponent_policy for the others."
+            )
         try:
-            n_agents = env.n_agents  # VecEnvWrapper forwards attribute lookups to the wrapped env
+            n_agents = env.n_agents
         except AttributeError:
             return None
         return n_agents
@@ -275,6 +288,24 @@ class CoolmanPPO(PPO):
                 f"custom_objects={{'policy_kwargs': {{**saved_policy_kwargs, 'n_agents': {env_n_agents}}}}} to load "
                 "(the weights do not depend on the team size)."
             )
+        # CooLMAN: an env that states the critic group of every slot (make_parallel_vec_env) must match the grouping
+        slot_groups = getattr(env, "slot_groups", None)
+        if env_n_agents is None and slot_groups is None:
+            warnings.warn(
+                f"The env does not say which of its slots form a team (no n_agents or slot_groups attribute, as with "
+                f"SuperSuit's vec envs): CoolmanPPO trusts n_agents = {self.n_agents} and groups slot // n_agents, which "
+                "mixes teams silently if that is wrong. sb3_coolman.envs.make_parallel_vec_env states its layout.",
+                UserWarning,
+            )
+        if slot_groups is not None:
+            slot_groups = np.asarray(slot_groups)
+            expected = np.arange(num_envs) // self.n_agents
+            if slot_groups.shape != expected.shape or not np.array_equal(slot_groups, expected):
+                raise ValueError(
+                    f"The env's slots form groups {slot_groups.tolist()} (its slot_groups), but n_agents = {self.n_agents} "
+                    f"would group them as {expected.tolist()}, mixing agents of different teams or copies in one critic "
+                    "graph. Leave n_agents out (it is read from the env), or change the env's teams."
+                )
 
     def set_env(self, env: GymEnv, force_reset: bool = True) -> None:
         """
