@@ -29,7 +29,7 @@ HYPERPARAMS_DIR = Path(__file__).resolve().parent / "hyperparams"
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--algo", required=True, help=f"algorithm, one of {sorted(zoo.ALGOS)}")
-    parser.add_argument("--env", default="battle-8v8", help=f"env id, one of {sorted(zoo.ENV_IDS)} (default: battle-8v8)")
+    parser.add_argument("--env", default="battle-8v8", help=f"env id, one of {zoo.train_env_ids()} (default: battle-8v8)")
     parser.add_argument("-n", "--n-timesteps", type=int, default=-1, help="learner agent-steps to train (default: the file's)")
     parser.add_argument("--seed", type=int, default=-1, help="random seed (default: drawn at random, and recorded)")
     parser.add_argument("-f", "--log-folder", default=str(zoo.default_log_folder()), help="root log folder (default: logs)")
@@ -57,7 +57,7 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
-def make_envs(env_kwargs: dict[str, Any], n_envs: int, seed: int, log_path: Path, eval_respawn: bool):
+def make_envs(env_kwargs: dict[str, Any], n_envs: int, seed: int, log_path: Path, eval_respawn: bool, env_id: str = ""):
     """
     The training vec env (with a monitor CSV in the run folder) and the evaluation vec env (one battle copy).
 
@@ -66,8 +66,12 @@ def make_envs(env_kwargs: dict[str, Any], n_envs: int, seed: int, log_path: Path
     :param seed: the run's seed; the evaluation env gets a distant one so its battles differ from training's.
     :param log_path: the run folder (``monitor.csv`` goes there).
     :param eval_respawn: evaluate with respawn (default: without, as in the paper's test episodes).
+    :param env_id: the env id; a PettingZoo env id (``zoo.PARALLEL_ENV_IDS``) builds ``make_parallel_vec_env`` envs.
     :return: ``(train_env, eval_env)``.
     """
+    if env_id in zoo.PARALLEL_ENV_IDS:
+        train_env = zoo.make_parallel_env_id(env_id, env_kwargs, n_envs, seed, monitor_filename=str(log_path))
+        return train_env, zoo.make_parallel_env_id(env_id, env_kwargs, 1, seed + 10_000)
 
     from sb3_coolman.envs import BattleVecMonitor, make_battle_vec_env
 
@@ -101,8 +105,8 @@ def train(parser: argparse.ArgumentParser, args: argparse.Namespace) -> Path:
     """
     if args.algo not in zoo.ALGOS:
         parser.error(f"unknown algorithm {args.algo!r}; choose one of {sorted(zoo.ALGOS)}")
-    if args.env not in zoo.ENV_IDS:
-        parser.error(f"unknown env id {args.env!r}; choose one of {sorted(zoo.ENV_IDS)}")
+    if args.env not in zoo.train_env_ids():
+        parser.error(f"unknown env id {args.env!r}; choose one of {zoo.train_env_ids()}")
     if args.eval_episodes < 1:
         parser.error("--eval-episodes must be at least 1")
     algo_class = zoo.get_algo_class(args.algo)
@@ -129,9 +133,9 @@ def train(parser: argparse.ArgumentParser, args: argparse.Namespace) -> Path:
     print(f"Run folder: {log_path}  (hyperparameters from {source}, seed {seed})")
 
     try:
-        train_env, eval_env = make_envs(env_kwargs, settings["n_envs"], seed, log_path, args.eval_respawn)
+        train_env, eval_env = make_envs(env_kwargs, settings["n_envs"], seed, log_path, args.eval_respawn, args.env)
         n_slots = train_env.num_envs
-        n_agents = env_kwargs["n_agents"]
+        slots_per_episode = eval_env.num_envs  # one copy: the slots that one battle (episode) ends
 
         from stable_baselines3.common.callbacks import CheckpointCallback, EvalCallback
         from stable_baselines3.common.utils import set_random_seed
@@ -146,8 +150,8 @@ def train(parser: argparse.ArgumentParser, args: argparse.Namespace) -> Path:
             callbacks.append(
                 EvalCallback(
                     eval_env,
-                    # evaluate_policy counts episodes per slot: one battle ends the episodes of all its n_agents slots
-                    n_eval_episodes=args.eval_episodes * n_agents,
+                    # evaluate_policy counts episodes per slot: one battle ends the episodes of all its slots
+                    n_eval_episodes=args.eval_episodes * slots_per_episode,
                     eval_freq=zoo.agent_steps_to_calls(args.eval_freq, n_slots),
                     log_path=str(log_path),
                     best_model_save_path=str(log_path),

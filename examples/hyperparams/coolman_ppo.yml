@@ -60,3 +60,43 @@ battle-14v14:
   tau: 0.01
   # Table 1: the 14-agent model was trained with N = 4
   policy_kwargs: "dict(k_neighbors=4, n_channels=3, position_channels=(7, 8))"
+
+# --- PettingZoo envs through sb3_coolman.envs.make_parallel_vec_env (zoo.PARALLEL_ENV_IDS; examples/train.py only) ---
+
+simple-spread-n3:
+  # MPE's simple_spread_v4, N = 3 (pip install 'sb3_coolman[mpe]'). Untuned: SB3's PPO defaults but for the rollout
+  # and minibatch sizes, the same as ppo.yml's entry, so that the two differ in the critic only.
+  n_envs: 8                       # 8 copies x 3 agents = 24 slots
+  n_timesteps: !!float 2e5
+  policy: MlpPolicy
+  n_steps: 128                    # 128 x 24 = 3072 samples per rollout (about 5 episodes of 25 steps per copy)
+  batch_size: 384                 # 128 groups of 3 agents
+  n_epochs: 10
+  gamma: 0.99
+  gae_lambda: 0.95
+  learning_rate: !!float 3e-4
+  clip_range: 0.2
+  ent_coef: 0.0
+  vf_coef: 0.5
+  max_grad_norm: 0.5
+  tau: 0.01                       # CoolmanPPO's default (Table 3's beta)
+  policy_kwargs: "dict(k_neighbors=2)"   # K = 2: both teammates
+
+battle-v4-selfplay:
+  # MAgent2's stock battle_v4, 16 x 16 map (6 v 6), both teams learn with one shared policy; a critic group per team.
+  n_envs: 4                       # 4 copies x 2 teams x 6 agents = 48 slots
+  n_timesteps: !!float 2e6
+  policy: CnnPolicy               # GridCNN on the (13, 13, 9) minimap-mode view
+  n_steps: 128                    # 128 x 48 = 6144 samples per rollout
+  batch_size: 768                 # 128 groups of 6 agents
+  n_epochs: 4
+  gamma: 0.96
+  gae_lambda: 0.95
+  learning_rate: lin_3e-4
+  clip_range: 0.2
+  ent_coef: 0.01
+  vf_coef: 0.5
+  max_grad_norm: 0.5
+  tau: 0.01
+  # position_channels come from the env (minimap mode: the last two channels, (7, 8))
+  policy_kwargs: "dict(k_neighbors=2, n_channels=3)"

@@ -48,3 +48,37 @@ battle-14v14:
   vf_coef: 0.5
   max_grad_norm: 0.5
   policy_kwargs: "dict(features_extractor_class=GridCNN, share_features_extractor=False)"
+
+# --- PettingZoo envs through sb3_coolman.envs.make_parallel_vec_env (zoo.PARALLEL_ENV_IDS; examples/train.py only) ---
+
+simple-spread-n3:
+  # The same settings as coolman_ppo.yml's simple-spread-n3 (SB3's defaults but for rollout and minibatch sizes).
+  n_envs: 8
+  n_timesteps: !!float 2e5
+  policy: MlpPolicy
+  n_steps: 128
+  batch_size: 384
+  n_epochs: 10
+  gamma: 0.99
+  gae_lambda: 0.95
+  learning_rate: !!float 3e-4
+  clip_range: 0.2
+  ent_coef: 0.0
+  vf_coef: 0.5
+  max_grad_norm: 0.5
+
+battle-v4-selfplay:
+  n_envs: 4
+  n_timesteps: !!float 2e6
+  policy: MlpPolicy
+  n_steps: 128
+  batch_size: 768
+  n_epochs: 4
+  gamma: 0.96
+  gae_lambda: 0.95
+  learning_rate: lin_3e-4
+  clip_range: 0.2
+  ent_coef: 0.01
+  vf_coef: 0.5
+  max_grad_norm: 0.5
+  policy_kwargs: "dict(features_extractor_class=GridCNN, share_features_extractor=False)"
