@@ -54,6 +54,7 @@ from typing import Any, Callable, Dict, List, Mapping, Optional, Sequence, Tuple
 
 import numpy as np
 from gymnasium import spaces
+from pettingzoo.utils.env import AECEnv
 from stable_baselines3.common.vec_env import VecEnv, VecMonitor
 from stable_baselines3.common.vec_env.base_vec_env import VecEnvIndices, VecEnvObs, VecEnvStepReturn
 
@@ -249,7 +250,7 @@ class ParallelVecEnv(VecEnv):
             raise ValueError(f"n_envs must be a positive integer, got {n_envs!r}.")
         self.envs: List[Any] = [env_fn() for _ in range(int(n_envs))]
         first = self.envs[0]
-        if not hasattr(first, "possible_agents") or not hasattr(first, "step") or hasattr(first, "agent_selection"):
+        if isinstance(first, AECEnv) or not hasattr(first, "possible_agents") or not hasattr(first, "step"):
             raise ValueError(
                 f"env_fn returned {type(first).__name__}, not a PettingZoo ParallelEnv; for an AEC env use its "
                 "parallel_env() or pettingzoo.utils.conversions.aec_to_parallel."
