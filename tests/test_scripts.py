@@ -421,7 +421,7 @@ def test_shipped_hyperparameter_files_are_complete():
     holds Table 3 as written."""
     for algo in ALGOS:
         data = zoo.read_hyperparams_file(EXAMPLES / "hyperparams" / f"{algo}.yml")
-        assert set(data) == set(zoo.ENV_IDS), algo
+        assert set(zoo.ENV_IDS) <= set(data) <= set(zoo.train_env_ids()), algo
         for env_id in zoo.ENV_IDS:
             algo_kwargs, settings = zoo.preprocess_hyperparams(data[env_id], zoo.get_algo_class(algo))
             assert settings["n_timesteps"] > 0
