@@ -1,0 +1,64 @@
+"""
+Slow learning test on a PettingZoo env: CoolmanPPO against SB3's PPO on MPE simple_spread (N = 3) at an equal
+budget, both with the ``simple-spread-n3`` entries of ``examples/hyperparams/`` (identical but for the critic), through
+:func:`sb3_coolman.envs.make_parallel_vec_env`. Run with ``pytest -m slow tests/test_parallel_learning.py -s``;
+docs/RESULTS.md has the numbers measured with it.
+"""
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch as th
+
+from sb3_coolman import zoo
+
+pytest.importorskip("mpe2", reason="simple_spread needs mpe2 (pip install 'sb3_coolman[mpe]')")
+
+HYPERPARAMS = Path(__file__).resolve().parents[1] / "examples" / "hyperparams"
+ENV_ID = "simple-spread-n3"
+#: agent-steps per training (8 copies x 3 agents, 25-step episodes): about a minute each on one idle core
+BUDGET = 150_000
+SEEDS = (0, 1)
+#: the score: mean episode reward (per agent) of the training episodes of the last fifth of the budget
+LAST_FRACTION = 0.2
+
+
+def train_and_score(algo: str, seed: int, budget: int = BUDGET) -> float:
+    """
+    Train ``algo`` with its YAML entry for ``budget`` agent-steps and score it.
+
+    :param algo: ``coolman_ppo`` or ``ppo``.
+    :param seed: the seed (of the model and the env).
+    :param budget: agent-steps.
+    :return: the mean per-agent episode reward of the episodes that ended in the last ``LAST_FRACTION`` of training.
+    """
+    th.set_num_threads(1)
+    raw, _ = zoo.load_hyperparams(algo, ENV_ID, HYPERPARAMS)
+    algo_class = zoo.get_algo_class(algo)
+    algo_kwargs, settings = zoo.preprocess_hyperparams(raw, algo_class)
+    env = zoo.make_parallel_env_id(ENV_ID, n_envs=settings["n_envs"], seed=seed)
+    model = algo_class(settings["policy"], env, seed=seed, **algo_kwargs)
+    returns, ends = [], []
+
+    def record(locals_, _globals) -> bool:
+        for info in locals_["infos"]:
+            if "episode" in info:
+                returns.append(info["episode"]["r"])
+                ends.append(model.num_timesteps)
+        return True
+
+    from stable_baselines3.common.callbacks import CallbackList, ConvertCallback
+
+    model.learn(budget, callback=CallbackList([ConvertCallback(record)]))
+    returns, ends = np.asarray(returns), np.asarray(ends)
+    return float(returns[ends > (1 - LAST_FRACTION) * model.num_timesteps].mean())
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(1200)
+def test_coolman_beats_ppo_on_simple_spread():
+    scores = {algo: [train_and_score(algo, seed) for seed in SEEDS] for algo in ("coolman_ppo", "ppo")}
+    print(f"\nsimple_spread N=3, {BUDGET} agent-steps, seeds {SEEDS}: {scores}")
+    # random policy: about -26 per agent and episode
+    assert np.mean(scores["coolman_ppo"]) > np.mean(scores["ppo"]), scores
