@@ -222,7 +222,9 @@ class CoolmanActorCriticPolicy(ActorCriticPolicy):
             raise ValueError(
                 f"n_agents = {self.n_agents} is above max_dense_agents = {max_dense_agents}: the critic's large-group "
                 "path picks neighbours by position. Pass policy_kwargs=dict(position_channels=(x_channel, y_channel)) "
-                "(MAgent's minimap_mode has them), or raise max_dense_agents to use the dense path (quadratic in N)."
+                "(stock MAgent envs with minimap_mode=True: the last two channels, which make_parallel_vec_env finds "
+                "itself; any env: make_parallel_vec_env(..., position_channels=fn) with fn(env) -> {agent: (x, y)}), "
+                "or raise max_dense_agents to use the dense path (quadratic in N)."
             )
         self.heat_critic_kwargs = dict(
             n_channels=n_channels,

@@ -39,10 +39,11 @@ class CoolmanPPO(PPO):
       copy and step; it is regressed with the joint loss over all agents (eq. 19) on ``A^GAE + V_phi(o_t)``, where
       ``V_phi`` is a target critic kept inside the policy, out of the optimizer, and moved towards the critic by a
       Polyak update (``tau``) every ``target_update_interval`` gradient steps. GAE (eq. 21) uses ``V_phi``.
-    - The environment is an SB3 ``VecEnv`` whose slots are ``copy * n_agents + agent`` (``make_battle_vec_env``,
-      SuperSuit's ``concat_vec_envs_v1``). Minibatches hold whole (step, copy) groups, so ``batch_size`` (agent
-      samples) must be a multiple of ``n_agents``. Time-limit truncations are bootstrapped with the critic on the
-      whole group's terminal observations. Dead agents (all-zero observations) are left out of the critic's graph
+    - The environment is an SB3 ``VecEnv`` whose slots are ``group * n_agents + agent`` (``make_battle_vec_env``;
+      ``make_parallel_vec_env`` for any PettingZoo env, a group per team and copy, whose stated layout is checked).
+      Minibatches hold whole (step, group) groups, so ``batch_size`` (agent samples) must be a multiple of
+      ``n_agents``. Time-limit truncations are bootstrapped with the critic on the whole group's terminal
+      observations. Dead agents (all-zero observations) are left out of the critic's graph
       and of both losses; a transition into an all-zero observation ends that slot's GAE.
 
     Every PPO argument keeps its meaning (``n_steps`` per slot, ``batch_size`` in agent samples, ...).
@@ -185,7 +186,7 @@ class CoolmanPPO(PPO):
         if self.n_agents is None:
             raise ValueError(
                 "CoolmanPPO needs the number of agents per env copy: pass n_agents=..., or use an env with an "
-                "n_agents attribute (sb3_coolman.envs.make_battle_vec_env has one)."
+                "n_agents attribute (sb3_coolman.envs.make_battle_vec_env and make_parallel_vec_env have one)."
             )
         if not _is_positive_int(self.n_agents):
             raise ValueError(f"n_agents must be a positive int (agents per env copy), got {self.n_agents!r}.")
