@@ -173,6 +173,29 @@ def test_black_death_and_honest_time_limits():
     assert dones.all() and not any(info["TimeLimit.truncated"] for info in infos)
 
 
+def test_an_agent_that_appears_later_fills_its_slot():
+    class LateArrival(ToyEnv):
+        def reset(self, seed=None, options=None):
+            observations, infos = super().reset(seed, options)
+            self.agents.remove("red_1")
+            del observations["red_1"], infos["red_1"]
+            return observations, infos
+
+        def step(self, actions):
+            result = super().step(actions)
+            if self.t == 2:
+                self.agents.append("red_1")
+                result[0]["red_1"] = self._obs("red_1")
+            return result
+
+    vec_env = make_parallel_vec_env(lambda: LateArrival(length=5), monitor=False)
+    observations = vec_env.reset()
+    assert not observations[1].any()
+    for t in range(1, 4):
+        observations, _, _, infos = vec_env.step(np.zeros(4, dtype=int))
+        assert infos[1]["alive"] is (t >= 2) and observations[1].any() == (t >= 2)
+
+
 def test_episode_ends_when_the_learning_team_is_gone():
     vec_env = make_parallel_vec_env(
         lambda: ToyEnv(deaths={"red_0": 2, "red_1": 2}, length=50), learning_teams=["red"], monitor=False

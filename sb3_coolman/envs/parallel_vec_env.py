@@ -28,7 +28,8 @@ Per slot and step:
   reward and info; ``infos[i]["alive"]`` (bool) and ``infos[i]["died"]`` (bool) every step unless the env sets them.
 - Black death: when an agent leaves the env while the episode goes on (terminated), its slot returns an all-zero
   observation, the agent's last reward, ``done=False``, ``alive=False``, ``died=True`` and its last observation in
-  ``infos[i]["terminal_observation"]``; afterwards zero observation, reward 0, ``alive=False``, until the episode ends.
+  ``infos[i]["terminal_observation"]``; afterwards zero observation, reward 0, ``alive=False``, until the episode ends
+  (or until the env lists the agent again: an agent that appears during an episode fills its slot from then on).
 - The episode of a copy ends when the env has no agents left, or when no agent of the learning teams is left (an
   opponent alone has nothing to teach). Then every slot of the copy is ``done``, with
   ``infos[i]["terminal_observation"]`` (the last observation; all zeros for an agent that left earlier) and
@@ -502,6 +503,15 @@ class ParallelVecEnv(VecEnv):
         for offset, agent in enumerate(self.copy_slot_agents):
             slot = start + offset
             acted = agent is not None and agent in live_set
+            if not acted and agent is not None and agent in live_after and not episode_over:
+                # an agent that (re)appeared during the episode: its slot comes alive with its first observation
+                info = dict(env_infos.get(agent, {}))
+                info.setdefault("alive", True)
+                info.setdefault("died", False)
+                rewards[slot] = env_rewards.get(agent, 0.0)
+                self._write(block, offset, env_observations[agent], positions, agent)
+                infos[slot] = info
+                continue
             if not acted:
                 # a dead (or padding) slot: zero observation, reward 0, done with the episode
                 block[offset] = 0
