@@ -24,7 +24,8 @@ Layout (``num_envs = n_envs * n_groups * n_agents``)::
 
 Per slot and step:
 
-- A live agent's slot holds its observation (padded to the common shape, as SuperSuit's ``pad_observations_v0``),
+- A live agent's slot holds its observation (padded to the shape common to all agents, opponents included, as
+  SuperSuit's ``pad_observations_v0``; a live agent's observation must not be all zero, which marks a dead slot),
   reward and info; ``infos[i]["alive"]`` (bool) and ``infos[i]["died"]`` (bool) every step unless the env sets them.
 - Black death: when an agent leaves the env while the episode goes on (terminated), its slot returns an all-zero
   observation, the agent's last reward, ``done=False``, ``alive=False``, ``died=True`` and its last observation in
