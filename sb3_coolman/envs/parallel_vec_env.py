@@ -500,6 +500,7 @@ class ParallelVecEnv(VecEnv):
         live_after = set(env.agents)
         episode_over = not live_after or (self.end_when_learners_gone and not (live_after & self._learner_set))
         positions = self._positions_fn(env) if self._positions_fn is not None else None
+        fast_write = positions is None and not self._pad_observations
         block = observations[start : start + self.slots_per_copy]
         for offset, agent in enumerate(self.copy_slot_agents):
             slot = start + offset
@@ -539,6 +540,8 @@ class ParallelVecEnv(VecEnv):
             elif left:
                 # black death: the slot stays, with an all-zero observation, until the episode ends
                 block[offset] = 0
+            elif fast_write:
+                block[offset] = env_observations[agent]
             else:
                 self._write(block, offset, env_observations[agent], positions, agent)
             infos[slot] = info
