@@ -381,3 +381,12 @@ def test_mpe_simple_spread_is_one_team():
     for _ in range(25):
         _, _, dones, infos = vec_env.step(np.zeros(9, dtype=int))
     assert dones.all() and all(info["TimeLimit.truncated"] for info in infos), "every MPE episode ends by time limit"
+
+
+def test_coolman_warns_on_a_vec_env_that_states_no_layout():
+    import supersuit as ss
+
+    markov = ss.pettingzoo_env_to_vec_env_v1(simple_spread_v4.parallel_env(N=3))
+    supersuit_env = ss.concat_vec_envs_v1(markov, 2, num_cpus=0, base_class="stable_baselines3")
+    with pytest.warns(UserWarning, match="does not say which of its slots form a team"):
+        CoolmanPPO("MlpPolicy", supersuit_env, n_agents=3, n_steps=4, batch_size=6)

@@ -262,7 +262,28 @@ class ParallelVecEnv(VecEnv):
             if list(env.possible_agents) != possible_agents:
                 raise ValueError("The copies made by env_fn have different possible_agents; env_fn must make identical envs.")
         self.possible_agents = possible_agents
-        self.teams = group_agents_into_teams(possible_agents, teams)
+        self.n_envs = len(self.envs)
+        self._build_layout(teams, learning_teams, pad_teams)
+        num_envs = self.n_envs * self.slots_per_copy
+        observation_space, action_space = self._build_spaces(first, position_channels)
+        self.opponent_policy = opponent_policy
+        self.end_when_learners_gone = bool(end_when_learners_gone)
+        self._pending_seed: Optional[int] = None if seed is None else _check_seed(seed)
+        self._opponent_rng = np.random.default_rng(seed)
+        # per copy: the observations of the last step (the opponents act on them)
+        self._last_observations: List[Dict[str, Any]] = [{} for _ in self.envs]
+        self._actions: Optional[np.ndarray] = None
+        super().__init__(num_envs, observation_space, action_space)
+
+    def _build_layout(self, teams: TeamsSpec, learning_teams: Optional[Sequence[str]], pad_teams: bool) -> None:
+        """
+        Teams, learning teams, opponents and the slot layout of one copy and of the whole vec env.
+
+        :param teams: see the class docstring.
+        :param learning_teams: see the class docstring.
+        :param pad_teams: see the class docstring.
+        """
+        self.teams = group_agents_into_teams(self.possible_agents, teams)
         if learning_teams is None:
             learning = list(self.teams)
         else:
@@ -293,23 +314,33 @@ class ParallelVecEnv(VecEnv):
                 members += [None] * (group_size - len(members))
             self.copy_slot_agents += members
             copy_groups += [group] * len(members)
-        self.n_envs = len(self.envs)
         self.n_groups = len(learning)
         self.slots_per_copy = len(self.copy_slot_agents)
-        num_envs = self.n_envs * self.slots_per_copy
         #: the critic group of every slot: copy * n_groups + group
         self.slot_groups = np.array(
             [copy * self.n_groups + group for copy in range(self.n_envs) for group in copy_groups], dtype=np.int64
         )
         self.slot_agents: List[Optional[str]] = self.copy_slot_agents * self.n_envs
         self.slot_teams: List[str] = [learning[group] for group in copy_groups] * self.n_envs
+        self._learner_set = {agent for agent in self.copy_slot_agents if agent is not None}
 
-        self._agent_observation_space = homogenize_observation_spaces([first.observation_space(a) for a in possible_agents])
-        self._agent_action_spaces = {agent: first.action_space(agent) for agent in possible_agents}
+    def _build_spaces(
+        self, env: Any, position_channels: Union[Sequence[int], PositionsFn, None]
+    ) -> Tuple[spaces.Box, spaces.Space]:
+        """
+        The padded observation and action spaces, and the position channels.
+
+        :param env: the first copy.
+        :param position_channels: see the class docstring.
+        :return: the vec env's observation and action spaces.
+        """
+        agents = self.possible_agents
+        self._agent_observation_space = homogenize_observation_spaces([env.observation_space(agent) for agent in agents])
+        self._agent_action_spaces = {agent: env.action_space(agent) for agent in agents}
         action_space = homogenize_action_spaces(list(self._agent_action_spaces.values()))
         self._pad_actions = any(space != action_space for space in self._agent_action_spaces.values())
         self._pad_observations = any(
-            first.observation_space(agent).shape != self._agent_observation_space.shape for agent in possible_agents
+            env.observation_space(agent).shape != self._agent_observation_space.shape for agent in agents
         )
         observation_space = self._agent_observation_space
         self._positions_fn: Optional[PositionsFn] = None
@@ -327,17 +358,9 @@ class ParallelVecEnv(VecEnv):
                 )
             self.position_channels = (channels[0] % n_last, channels[1] % n_last)
         else:
-            self.position_channels = magent_position_channels(first)
+            self.position_channels = magent_position_channels(env)
         self._zero_observation = np.zeros(observation_space.shape, dtype=observation_space.dtype)
-        self.opponent_policy = opponent_policy
-        self.end_when_learners_gone = bool(end_when_learners_gone)
-        self._learner_set = {agent for agent in self.copy_slot_agents if agent is not None}
-        self._pending_seed: Optional[int] = None if seed is None else _check_seed(seed)
-        self._opponent_rng = np.random.default_rng(seed)
-        # per copy: the observations of the last step (opponents act on them), the agents that left, the live agents
-        self._last_observations: List[Dict[str, Any]] = [{} for _ in self.envs]
-        self._actions: Optional[np.ndarray] = None
-        super().__init__(num_envs, observation_space, action_space)
+        return observation_space, action_space
 
     # ------------------------------------------------------------------ layout
     def copy_of_slot(self, slot: int) -> int:
