@@ -40,7 +40,7 @@ HYPERPARAMS_DIR = Path(__file__).resolve().parent / "hyperparams"
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--algo", default=None, help=f"algorithm, one of {sorted(zoo.ALGOS)} (required unless --resume)")
-    parser.add_argument("--env", default="battle-8v8", help=f"env id, one of {sorted(zoo.ENV_IDS)} (default: battle-8v8)")
+    parser.add_argument("--env", default="battle-8v8", help=f"env id, one of {zoo.train_env_ids()} (default: battle-8v8)")
     parser.add_argument("-n", "--n-timesteps", type=int, default=None,
                         help="learner agent-steps to train (default: the file's); with --resume, the run's total")
     parser.add_argument("--seed", type=int, default=-1, help="random seed (default: drawn at random, and recorded)")
@@ -80,7 +80,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def make_envs(env_kwargs: dict[str, Any], n_envs: int, seed: int, log_path: Path, eval_respawn: bool,
-              start_steps: int = 0):
+              start_steps: int = 0, env_id: str = ""):
     """
     The training vec env (with a monitor CSV in the run folder) and the evaluation vec env (one battle copy).
 
@@ -91,8 +91,12 @@ def make_envs(env_kwargs: dict[str, Any], n_envs: int, seed: int, log_path: Path
     :param eval_respawn: evaluate with respawn (default: without, as in the paper's test episodes).
     :param start_steps: the run's step count at the start; a resumed run's ``monitor.csv`` is cut back to it and
         continued (see :func:`sb3_coolman.zoo.make_run_monitor`).
+    :param env_id: the env id; a PettingZoo env id (``zoo.PARALLEL_ENV_IDS``) builds ``make_parallel_vec_env`` envs.
     :return: ``(train_env, eval_env)``.
     """
+    if env_id in zoo.PARALLEL_ENV_IDS:
+        train_env = zoo.make_parallel_env_id(env_id, env_kwargs, n_envs, seed, monitor_filename=str(log_path))
+        return train_env, zoo.make_parallel_env_id(env_id, env_kwargs, 1, seed + 10_000)
 
     from sb3_coolman.envs import BattleVecMonitor, make_battle_vec_env
 
@@ -204,7 +208,8 @@ def make_callbacks(args: argparse.Namespace, log_path: Path, eval_env: Any, n_sl
     :param log_path: the run folder.
     :param eval_env: the evaluation env.
     :param n_slots: the training vec env's ``num_envs`` (frequencies are converted from agent-steps to env calls).
-    :param n_agents: learner agents per battle.
+    :param n_agents: slots that one episode of the evaluation env ends (the battle's learners; every learning team of a
+        PettingZoo copy).
     :param start_steps: the run's step count at the start.
     :return: the callbacks.
     """
@@ -269,8 +274,8 @@ def train(parser: argparse.ArgumentParser, args: argparse.Namespace) -> Path:
         parser.error("the following argument is required: --algo (or --resume RUN_FOLDER)")
     if args.algo not in zoo.ALGOS:
         parser.error(f"unknown algorithm {args.algo!r}; choose one of {sorted(zoo.ALGOS)}")
-    if args.env not in zoo.ENV_IDS:
-        parser.error(f"unknown env id {args.env!r}; choose one of {sorted(zoo.ENV_IDS)}")
+    if args.env not in zoo.train_env_ids():
+        parser.error(f"unknown env id {args.env!r}; choose one of {zoo.train_env_ids()}")
     if args.eval_episodes < 1:
         parser.error("--eval-episodes must be at least 1")
     if args.n_timesteps is not None and args.n_timesteps <= 0:
@@ -322,9 +327,10 @@ def train(parser: argparse.ArgumentParser, args: argparse.Namespace) -> Path:
     run_seed = seed if start_steps == 0 else (seed + start_steps) % (2**31 - 1)
 
     try:
-        train_env, eval_env = make_envs(env_kwargs, settings["n_envs"], run_seed, log_path, args.eval_respawn, start_steps)
+        train_env, eval_env = make_envs(env_kwargs, settings["n_envs"], run_seed, log_path, args.eval_respawn, start_steps,
+                                        args.env)
         n_slots = train_env.num_envs
-        n_agents = env_kwargs["n_agents"]
+        slots_per_episode = eval_env.num_envs  # one copy: the slots that one battle (episode) ends
 
         from stable_baselines3.common.utils import set_random_seed
 
@@ -333,7 +339,7 @@ def train(parser: argparse.ArgumentParser, args: argparse.Namespace) -> Path:
 
         # one thread per training by default: on shared cores two intra-op threads stall each other's small ops
         th.set_num_threads(args.num_threads if args.num_threads > 0 else os.cpu_count() or 1)
-        callbacks = make_callbacks(args, log_path, eval_env, n_slots, n_agents, start_steps)
+        callbacks = make_callbacks(args, log_path, eval_env, n_slots, slots_per_episode, start_steps)
 
         common = dict(seed=run_seed, tensorboard_log=args.tensorboard_log or None, verbose=args.verbose, device=args.device)
         if trained_agent is not None:

@@ -41,10 +41,11 @@ class CoolmanPPO(CheckedLoadMixin, PPO):
       copy and step; it is regressed with the joint loss over all agents (eq. 19) on ``A^GAE + V_phi(o_t)``, where
       ``V_phi`` is a target critic kept inside the policy, out of the optimizer, and moved towards the critic by a
       Polyak update (``tau``) every ``target_update_interval`` gradient steps. GAE (eq. 21) uses ``V_phi``.
-    - The environment is an SB3 ``VecEnv`` whose slots are ``copy * n_agents + agent`` (``make_battle_vec_env``,
-      SuperSuit's ``concat_vec_envs_v1``). Minibatches hold whole (step, copy) groups, so ``batch_size`` (agent
-      samples) must be a multiple of ``n_agents``. Time-limit truncations are bootstrapped with the critic on the
-      whole group's terminal observations. Dead agents (all-zero observations) are left out of the critic's graph
+    - The environment is an SB3 ``VecEnv`` whose slots are ``group * n_agents + agent`` (``make_battle_vec_env``;
+      ``make_parallel_vec_env`` for any PettingZoo env, a group per team and copy, whose stated layout is checked).
+      Minibatches hold whole (step, group) groups, so ``batch_size`` (agent samples) must be a multiple of
+      ``n_agents``. Time-limit truncations are bootstrapped with the critic on the whole group's terminal
+      observations. Dead agents (all-zero observations) are left out of the critic's graph
       and of both losses; a transition into an all-zero observation ends that slot's GAE.
 
     Every PPO argument keeps its meaning (``n_steps`` per slot, ``batch_size`` in agent samples, ...).
@@ -199,7 +200,7 @@ class CoolmanPPO(CheckedLoadMixin, PPO):
         if self.n_agents is None:
             raise ValueError(
                 "CoolmanPPO needs the number of agents per env copy: pass n_agents=..., or use an env with an "
-                "n_agents attribute (sb3_coolman.envs.make_battle_vec_env has one)."
+                "n_agents attribute (sb3_coolman.envs.make_battle_vec_env and make_parallel_vec_env have one)."
             )
         if not _is_positive_int(self.n_agents):
             raise ValueError(f"n_agents must be a positive int (agents per env copy), got {self.n_agents!r}.")
@@ -260,9 +261,22 @@ class CoolmanPPO(CheckedLoadMixin, PPO):
 
     @staticmethod
     def _env_n_agents(env: Any) -> Optional[int]:
-        """The env's own ``n_agents`` attribute (agents per copy), ``None`` when it has none."""
+        """
+        The env's own ``n_agents`` attribute (agents per group), ``None`` when it has none.
+
+        :raises ValueError: when the env says that its groups differ in size (``group_sizes``, as
+            :func:`~sb3_coolman.envs.make_parallel_vec_env` sets it for teams of unequal sizes)
+        """
+        group_sizes = getattr(env, "group_sizes", None)  # VecEnvWrapper forwards attribute lookups to the wrapped env
+        if group_sizes is not None and len(set(group_sizes)) > 1:
+            raise ValueError(
+                f"The env's learning teams have unequal sizes {tuple(group_sizes)}, but CoolmanPPO's critic groups slots "
+                "as slot = group * n_agents + agent and needs one group size. Build the env with "
+                "make_parallel_vec_env(..., pad_teams=True) (the smaller teams get permanently dead slots), or let one "
+                "team learn: learning_teams=[team] with an opponent_policy for the others."
+            )
         try:
-            n_agents = env.n_agents  # VecEnvWrapper forwards attribute lookups to the wrapped env
+            n_agents = env.n_agents
         except AttributeError:
             return None
         return n_agents
@@ -291,6 +305,24 @@ class CoolmanPPO(CheckedLoadMixin, PPO):
                 f"custom_objects={{'policy_kwargs': {{**saved_policy_kwargs, 'n_agents': {env_n_agents}}}}} to load "
                 "(the weights do not depend on the team size)."
             )
+        # CooLMAN: an env that states the critic group of every slot (make_parallel_vec_env) must match the grouping
+        slot_groups = getattr(env, "slot_groups", None)
+        if env_n_agents is None and slot_groups is None:
+            warnings.warn(
+                f"The env does not say which of its slots form a team (no n_agents or slot_groups attribute, as with "
+                f"SuperSuit's vec envs): CoolmanPPO trusts n_agents = {self.n_agents} and groups slot // n_agents, which "
+                "mixes teams silently if that is wrong. sb3_coolman.envs.make_parallel_vec_env states its layout.",
+                UserWarning,
+            )
+        if slot_groups is not None:
+            slot_groups = np.asarray(slot_groups)
+            expected = np.arange(num_envs) // self.n_agents
+            if slot_groups.shape != expected.shape or not np.array_equal(slot_groups, expected):
+                raise ValueError(
+                    f"The env's slots form groups {slot_groups.tolist()} (its slot_groups), but n_agents = {self.n_agents} "
+                    f"would group them as {expected.tolist()}, mixing agents of different teams or copies in one critic "
+                    "graph. Leave n_agents out (it is read from the env), or change the env's teams."
+                )
 
     def set_env(self, env: GymEnv, force_reset: bool = True) -> None:
         """
