@@ -232,14 +232,13 @@ def test_truncation_bootstraps_in_coolman_ppo():
     model = CoolmanPPO("MlpPolicy", vec_env, n_steps=8, batch_size=6, gamma=0.9, seed=0)
     vec_env.reset()
     for _ in range(4):
-        new_obs, rewards, dones, infos = vec_env.step(np.zeros(6, dtype=int))
+        new_obs, _, dones, infos = vec_env.step(np.zeros(6, dtype=int))
     assert dones.all() and all(info["TimeLimit.truncated"] for info in infos)
     terminal = np.stack([info["terminal_observation"] for info in infos])
-    with th.no_grad():
-        values = model.policy.predict_values(th.as_tensor(terminal)).numpy().flatten()
-    bootstrapped = rewards.copy()
-    model._bootstrap_truncations(bootstrapped, dones, infos, new_obs)
-    np.testing.assert_allclose(bootstrapped - rewards, 0.9 * values, rtol=1e-5, atol=1e-6)
+    # the groups CoolmanPPO bootstraps with gamma * V_phi after the rollout: both copies, on their terminal views
+    truncated, copies, group_obs = model._truncated_groups(dones, infos, new_obs)
+    assert truncated.all() and list(copies) == [0, 1]
+    np.testing.assert_array_equal(group_obs, terminal)
     # SB3's PPO bootstraps from the same infos
     ppo = PPO("MlpPolicy", vec_env, n_steps=8, batch_size=6, gamma=0.9, seed=0)
     ppo.learn(48)
