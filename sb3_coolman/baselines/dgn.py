@@ -20,7 +20,7 @@ from stable_baselines3.common.vec_env import VecEnv
 
 from sb3_coolman.baselines.dgn_buffers import GroupReplayBuffer, GroupReplayBufferSamples
 from sb3_coolman.baselines.dgn_policies import CnnPolicy, DGNPolicy, MlpPolicy
-from sb3_coolman.baselines.exploration import battle_epsilon, check_schedule, finished_battles
+from sb3_coolman.baselines.exploration import BattleCounterMixin, battle_epsilon, check_schedule
 from sb3_coolman.common.precision import PRECISIONS, resolve_precision
 from sb3_coolman.common.save_util import CheckedLoadMixin
 
@@ -54,7 +54,7 @@ def relation_kl(log_probs: th.Tensor, target_log_probs: th.Tensor, mask: th.Tens
     return (kl * weights).sum() / weights.sum().clamp(min=1.0)
 
 
-class DGN(CheckedLoadMixin, OffPolicyAlgorithm):
+class DGN(CheckedLoadMixin, BattleCounterMixin, OffPolicyAlgorithm):
     """
     DGN (Graph Convolutional Reinforcement Learning for multi-agent cooperation).
 
@@ -315,12 +315,6 @@ class DGN(CheckedLoadMixin, OffPolicyAlgorithm):
             self.exploration_rate = self.exploration_schedule(self._current_progress_remaining)
         self.logger.record("rollout/exploration_rate", self.exploration_rate)
         self.logger.record("rollout/battles", self._n_battles)
-
-    def _update_info_buffer(self, infos: list[dict[str, Any]], dones: Optional[np.ndarray] = None) -> None:
-        # CooLMAN: count finished battles (not slot episodes, not a unit's death) for the exploration schedule
-        super()._update_info_buffer(infos, dones)
-        if dones is not None:
-            self._n_battles += finished_battles(dones, infos, self.n_agents)
 
     def _explore(self, actions: np.ndarray, epsilon: float) -> np.ndarray:
         """

@@ -2,13 +2,12 @@
 
 from typing import Any, Optional
 
-import numpy as np
 from stable_baselines3 import DQN
 
-from sb3_coolman.baselines.exploration import battle_epsilon, check_schedule, finished_battles
+from sb3_coolman.baselines.exploration import BattleCounterMixin, battle_epsilon, check_schedule
 
 
-class BattleDQN(DQN):
+class BattleDQN(BattleCounterMixin, DQN):
     """
     Stable-Baselines3's ``DQN``, one Q-network shared by every agent slot, whose epsilon decays over a number of
     battles instead of over a fraction of ``total_timesteps``: the same run explores the same way whatever its
@@ -57,9 +56,3 @@ class BattleDQN(DQN):
             )
             self.logger.record("rollout/exploration_rate", self.exploration_rate)
         self.logger.record("rollout/battles", self._n_battles)
-
-    def _update_info_buffer(self, infos: list[dict[str, Any]], dones: Optional[np.ndarray] = None) -> None:
-        # CooLMAN: count the battles that ended on this step
-        super()._update_info_buffer(infos, dones)
-        if dones is not None:
-            self._n_battles += finished_battles(dones, infos, self.n_agents)

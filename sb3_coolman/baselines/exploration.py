@@ -64,3 +64,19 @@ def check_schedule(decay: Optional[float], decay_battles: Optional[int]) -> None
     if decay_battles is not None and (isinstance(decay_battles, bool) or not isinstance(decay_battles, (int, np.integer))
                                       or decay_battles < 1):
         raise ValueError(f"exploration_battles must be a positive int (battles of linear decay), got {decay_battles!r}.")
+
+
+class BattleCounterMixin:
+    """
+    Counts the battles a multi-agent vec env has finished (``self._n_battles``, saved with the model), for the
+    exploration schedules in battles. Mix in before an SB3 algorithm class; the algorithm must set ``n_agents``.
+    """
+
+    _n_battles: int
+    n_agents: int
+
+    def _update_info_buffer(self, infos: list[dict[str, Any]], dones: Optional[np.ndarray] = None) -> None:
+        # CooLMAN: count finished battles (not slot episodes, not a unit's death) for the exploration schedule
+        super()._update_info_buffer(infos, dones)  # type: ignore[misc]
+        if dones is not None:
+            self._n_battles += finished_battles(dones, infos, self.n_agents)
