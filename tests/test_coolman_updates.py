@@ -194,3 +194,22 @@ def test_a_model_trained_in_bf16_loads_in_fp32_and_back(tmp_path):
     actions_fp32, _ = as_fp32.predict(observations, deterministic=True)
     assert actions_fp32.shape == (env.num_envs,)
     as_fp32.learn(8 * env.num_envs, reset_num_timesteps=False)
+
+
+@pytest.mark.skipif(not th.cuda.is_available(), reason="needs a CUDA GPU")
+@pytest.mark.parametrize("precision", ["auto", "fp16", "fp32"])
+def test_fast_path_trains_on_cuda(tmp_path, precision):
+    from sb3_coolman.baselines import DGN
+
+    env = battle()
+    model = CoolmanPPO("CnnPolicy", env, n_steps=8, batch_size=16, n_epochs=1, precision=precision, seed=0, device="cuda")
+    model.learn(2 * 8 * env.num_envs)
+    assert model.policy.encoder_dtype == resolve_precision(precision, "cuda")
+    assert (model._grad_scaler is not None) == (model.policy.encoder_dtype == th.float16)
+    model.save(tmp_path / "cuda.zip")
+    on_cpu = CoolmanPPO.load(tmp_path / "cuda.zip", env=battle(), device="cpu", precision="fp32")
+    on_cpu.learn(8 * env.num_envs, reset_num_timesteps=False)
+    if precision != "fp16":
+        dgn = DGN("CnnPolicy", battle(), learning_starts=0, buffer_size=500, batch_size=4, precision=precision, seed=0,
+                  device="cuda")
+        dgn.learn(12 * env.num_envs)
