@@ -19,14 +19,15 @@ from typing import Any, Optional
 
 import numpy as np
 
-from sb3_coolman import zoo
+from sb3_coolman.zoo.cli import StoreDict, add_model_arguments, locate_from_args, run_cli
+from sb3_coolman.zoo.models import get_algo_class
 
 
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    zoo.add_model_arguments(parser)
+    add_model_arguments(parser)
     parser.add_argument("--opponent", default=None, help="random, scripted, dqn or a model path (default: the run's)")
-    parser.add_argument("--env-kwargs", nargs="+", action=zoo.StoreDict, default={}, help="battle arguments, key:value")
+    parser.add_argument("--env-kwargs", nargs="+", action=StoreDict, default={}, help="battle arguments, key:value")
     parser.add_argument("--n-episodes", type=int, default=1, help="battles to play (all go into the GIF)")
     parser.add_argument("--respawn", action="store_true", help="respawn dead units (the training setting)")
     parser.add_argument("--stochastic", action="store_true", help="sample actions instead of taking the most likely")
@@ -208,11 +209,11 @@ def main(argv: Optional[list[str]] = None) -> Optional[Path]:
         parser.error("--n-episodes must be at least 1")
     if args.scale < 1 or args.fps <= 0:
         parser.error("--scale must be at least 1 and --fps positive")
-    path, algo, env_kwargs = zoo.locate_from_args(parser, args)
+    path, algo, env_kwargs = locate_from_args(parser, args)
     env_kwargs.update(args.env_kwargs)
     if args.opponent is not None:
         env_kwargs["opponent"] = args.opponent
-    model = zoo.get_algo_class(algo).load(path, device=args.device)
+    model = get_algo_class(algo).load(path, device=args.device)
     print(f"Loaded {algo} from {path}; battle {env_kwargs}, respawn={args.respawn}")
 
     all_frames: list[Any] = []
@@ -236,7 +237,7 @@ def main(argv: Optional[list[str]] = None) -> Optional[Path]:
 
 def cli(argv: Optional[list[str]] = None) -> int:
     """Run :func:`main`, turning bad-input errors into one clear line and a non-zero exit status."""
-    return zoo.run_cli(main, argv, prog=Path(__file__).name)
+    return run_cli(main, argv, prog=Path(__file__).name)
 
 
 if __name__ == "__main__":

@@ -19,7 +19,9 @@ import sys
 from pathlib import Path
 from typing import Any, Optional
 
-from sb3_coolman import zoo
+from sb3_coolman.zoo.cli import StoreDict, add_model_arguments, locate_from_args, locate_model, run_cli
+from sb3_coolman.zoo.envs import ENV_IDS, get_env_kwargs
+from sb3_coolman.zoo.models import ALGOS, get_algo_class
 
 #: (key in evaluate_battle's results, row label) of the Markdown table, in the paper's order first.
 TABLE_ROWS = (
@@ -49,12 +51,12 @@ CSV_COLUMNS = (
 
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    zoo.add_model_arguments(parser)
+    add_model_arguments(parser)
     parser.add_argument("--models", nargs="+", default=None, help="model zips (or 'random'); replaces --model/--algo")
     parser.add_argument("--algos", nargs="+", default=None, help="algorithm of each of --models (default: read from the zips)")
     parser.add_argument("--labels", nargs="+", default=None, help="column label of each model")
     parser.add_argument("--opponent", default=None, help="random, scripted, dqn or a model path (default: the env id's)")
-    parser.add_argument("--env-kwargs", nargs="+", action=zoo.StoreDict, default={}, help="battle arguments, key:value")
+    parser.add_argument("--env-kwargs", nargs="+", action=StoreDict, default={}, help="battle arguments, key:value")
     parser.add_argument("--n-episodes", type=int, default=50, help="battles per model (the paper: 50)")
     parser.add_argument("--n-envs", type=int, default=1, help="battles played in parallel")
     parser.add_argument("--respawn", action="store_true", help="respawn dead units (the training setting)")
@@ -137,14 +139,14 @@ def evaluate_model(
 def resolve_models(parser: argparse.ArgumentParser, args: argparse.Namespace) -> list[tuple[str, Optional[Path], str]]:
     """The ``(algo, path, label)`` of each model to evaluate (``path`` is ``None`` for ``random``)."""
     if args.models is None:
-        path, algo, _ = zoo.locate_from_args(parser, args)
+        path, algo, _ = locate_from_args(parser, args)
         return [(algo, path, args.labels[0] if args.labels else algo)]
     for option in ("algos", "labels"):
         given = getattr(args, option)
         if given is not None and len(given) != len(args.models):
             parser.error(f"--{option} needs one entry per model ({len(args.models)}), got {len(given)}")
-    if args.env not in zoo.ENV_IDS:
-        parser.error(f"unknown env id {args.env!r}; choose one of {sorted(zoo.ENV_IDS)}")
+    if args.env not in ENV_IDS:
+        parser.error(f"unknown env id {args.env!r}; choose one of {sorted(ENV_IDS)}")
     resolved = []
     for index, spec in enumerate(args.models):
         label = args.labels[index] if args.labels else None
@@ -152,9 +154,9 @@ def resolve_models(parser: argparse.ArgumentParser, args: argparse.Namespace) ->
             resolved.append(("random", None, label or "random"))
             continue
         algo = args.algos[index] if args.algos else None
-        if algo is not None and algo not in zoo.ALGOS:
-            parser.error(f"unknown algorithm {algo!r}; choose one of {sorted(zoo.ALGOS)}")
-        path, algo, _ = zoo.locate_model(algo, args.env, model_path=spec)
+        if algo is not None and algo not in ALGOS:
+            parser.error(f"unknown algorithm {algo!r}; choose one of {sorted(ALGOS)}")
+        path, algo, _ = locate_model(algo, args.env, model_path=spec)
         resolved.append((algo, path, label or f"{algo} ({path.parent.name}/{path.stem})"))
     return resolved
 
@@ -169,7 +171,7 @@ def main(argv: Optional[list[str]] = None) -> Path:
     if args.n_episodes < 1 or args.n_envs < 1:
         parser.error("--n-episodes and --n-envs must be at least 1")
     models = resolve_models(parser, args)
-    env_kwargs = zoo.get_env_kwargs(args.env)
+    env_kwargs = get_env_kwargs(args.env)
     env_kwargs.update(args.env_kwargs)
     if args.opponent is not None:
         env_kwargs["opponent"] = args.opponent
@@ -180,7 +182,7 @@ def main(argv: Optional[list[str]] = None) -> Path:
     labels, rows = [], []
     results_by_protocol: dict[bool, list[dict[str, Any]]] = {respawn: [] for respawn in protocols}
     for algo, path, label in models:
-        model = "random" if path is None else zoo.get_algo_class(algo).load(path, device=args.device)
+        model = "random" if path is None else get_algo_class(algo).load(path, device=args.device)
         labels.append(label)
         for respawn in protocols:
             results = evaluate_model(model, args.n_episodes, args, env_kwargs, respawn)
@@ -199,7 +201,7 @@ def main(argv: Optional[list[str]] = None) -> Path:
 
 def cli(argv: Optional[list[str]] = None) -> int:
     """Run :func:`main`, turning bad-input errors into one clear line and a non-zero exit status."""
-    return zoo.run_cli(main, argv, prog=Path(__file__).name)
+    return run_cli(main, argv, prog=Path(__file__).name)
 
 
 if __name__ == "__main__":

@@ -28,14 +28,18 @@ from typing import Any, Optional
 
 import numpy as np
 
-from sb3_coolman import zoo
+from sb3_coolman.zoo.cli import run_cli
+from sb3_coolman.zoo.envs import ENV_IDS, get_env_kwargs
+from sb3_coolman.zoo.hyperparams import parse_policy_kwargs
+from sb3_coolman.zoo.models import ALGOS, model_steps
+from sb3_coolman.zoo.runs import default_log_folder, read_monitor_csv, read_run_config
 
 
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("-f", "--log-folder", default=str(zoo.default_log_folder()), help="root log folder (default: logs)")
+    parser.add_argument("-f", "--log-folder", default=str(default_log_folder()), help="root log folder (default: logs)")
     parser.add_argument("--env", default="battle-8v8", help="env id of the runs")
-    parser.add_argument("--algos", nargs="+", default=None, help=f"algorithms (default: all of {sorted(zoo.ALGOS)})")
+    parser.add_argument("--algos", nargs="+", default=None, help=f"algorithms (default: all of {sorted(ALGOS)})")
     parser.add_argument("--runs", nargs="+", default=None, help="run folders to plot (instead of -f/--env/--algos)")
     parser.add_argument("--by", choices=("algo", "k"), default="algo", help="group runs by algorithm or by CoolMAN's K")
     parser.add_argument("--source", choices=("monitor", "eval"), default="monitor", help="training episodes or evaluations")
@@ -50,7 +54,7 @@ def build_parser() -> argparse.ArgumentParser:
 def find_runs(log_folder: Path, env_id: str, algos: Optional[list[str]]) -> list[Path]:
     """The run folders ``<log folder>/<algo>/<env id>_<n>`` (sorted)."""
     runs = []
-    for algo in algos or sorted(zoo.ALGOS):
+    for algo in algos or sorted(ALGOS):
         folder = log_folder / algo
         if folder.is_dir():
             prefix = f"{env_id}_"
@@ -63,14 +67,14 @@ def find_runs(log_folder: Path, env_id: str, algos: Optional[list[str]]) -> list
 
 def run_info(run: Path) -> dict[str, Any]:
     """The algorithm, n_agents and K of a run, from its ``args.yml`` / ``config.yml``."""
-    config = zoo.read_run_config(run)
+    config = read_run_config(run)
     algo = config.get("algo", run.parent.name)
     env_id = config.get("env")
-    env_kwargs = zoo.get_env_kwargs(env_id) if env_id in zoo.ENV_IDS else {}
+    env_kwargs = get_env_kwargs(env_id) if env_id in ENV_IDS else {}
     env_kwargs.update(config.get("env_kwargs", {}))
     k_neighbors = None
     if algo == "coolman_ppo":
-        k_neighbors = zoo.parse_policy_kwargs(config.get("hyperparams", {}).get("policy_kwargs")).get("k_neighbors", 2)
+        k_neighbors = parse_policy_kwargs(config.get("hyperparams", {}).get("policy_kwargs")).get("k_neighbors", 2)
     if "n_agents" not in env_kwargs:
         raise ValueError(f"{run}: no config.yml/args.yml saying how many agents the battle had (was it written by train.py?).")
     return dict(algo=algo, n_agents=int(env_kwargs["n_agents"]), k_neighbors=k_neighbors, seed=config.get("seed"),
@@ -88,7 +92,7 @@ def start_steps(run: Path, info: dict[str, Any]) -> int:
     """
     if not info["trained_agent"]:
         return 0
-    steps = zoo.model_steps(info["trained_agent"])
+    steps = model_steps(info["trained_agent"])
     if steps is None:
         print(f"WARNING: {run} continued {info['trained_agent']}, which is gone: its curve starts at 0", file=sys.stderr)
     return steps or 0
@@ -141,7 +145,7 @@ def load_curve(run: Path, source: str, x_axis: str, window: int) -> tuple[np.nda
         path = run / "monitor.csv"
         if not path.is_file():
             raise FileNotFoundError(f"No monitor.csv in {run}.")
-        columns = zoo.read_monitor_csv(path)
+        columns = read_monitor_csv(path)
         returns, lengths = np.asarray(columns.get("r", [])), np.asarray(columns.get("l", []))
         if len(returns) == 0:
             raise ValueError(f"{path} has no finished episode yet.")
@@ -154,7 +158,7 @@ def load_curve(run: Path, source: str, x_axis: str, window: int) -> tuple[np.nda
         if x_axis == "steps":
             return steps.astype(np.float64), y
         # battles: agent episodes / n_agents, counted from the run's start when it continued another's model
-        first = start_steps(run, info) / (n_agents * zoo.read_run_config(run).get("env_kwargs", {}).get("max_cycles", 500))
+        first = start_steps(run, info) / (n_agents * read_run_config(run).get("env_kwargs", {}).get("max_cycles", 500))
         return first + np.arange(1, len(returns) + 1) / n_agents, y
     path = run / "evaluations.npz"
     if not path.is_file():
@@ -168,7 +172,7 @@ def load_curve(run: Path, source: str, x_axis: str, window: int) -> tuple[np.nda
     if x_axis == "episodes":
         # training battles so far: agent-steps / (n_agents * battle length); the length of training battles is
         # max_cycles (they respawn), recorded in the run's config
-        max_cycles = zoo.read_run_config(run).get("env_kwargs", {}).get("max_cycles", 500)
+        max_cycles = read_run_config(run).get("env_kwargs", {}).get("max_cycles", 500)
         x = x / (n_agents * max_cycles)
     return x, y
 
@@ -211,9 +215,9 @@ def main(argv: Optional[list[str]] = None) -> Path:
     parser = build_parser()
     args = parser.parse_args(argv)
     if args.algos:
-        unknown = sorted(set(args.algos) - set(zoo.ALGOS))
+        unknown = sorted(set(args.algos) - set(ALGOS))
         if unknown:
-            parser.error(f"unknown algorithms {unknown}; choose among {sorted(zoo.ALGOS)}")
+            parser.error(f"unknown algorithms {unknown}; choose among {sorted(ALGOS)}")
     if args.window < 1 or args.n_points < 2:
         parser.error("--window must be at least 1 and --n-points at least 2")
     runs = [Path(run) for run in args.runs] if args.runs else find_runs(Path(args.log_folder), args.env, args.algos)
@@ -268,7 +272,7 @@ def main(argv: Optional[list[str]] = None) -> Path:
 
 def cli(argv: Optional[list[str]] = None) -> int:
     """Run :func:`main`, turning bad-input errors into one clear line and a non-zero exit status."""
-    return zoo.run_cli(main, argv, prog=Path(__file__).name)
+    return run_cli(main, argv, prog=Path(__file__).name)
 
 
 if __name__ == "__main__":

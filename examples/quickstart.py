@@ -24,7 +24,8 @@ import evaluate
 import plot_curves
 import train
 
-from sb3_coolman import zoo
+from sb3_coolman.zoo.cli import run_cli
+from sb3_coolman.zoo.runs import read_monitor_csv, read_run_config
 
 #: The default training budget in learner agent-steps: 8 rollouts of battle-8v8's 256 steps x 32 slots.
 DEFAULT_TIMESTEPS = 65_536
@@ -95,7 +96,7 @@ def main(argv: Optional[list[str]] = None) -> Path:
             train_args.eval_freq = most
 
     run = train.train(train_parser, train_args)
-    config = zoo.read_run_config(run)
+    config = read_run_config(run)
     env_kwargs = {key: value for key, value in config["env_kwargs"].items() if key != "respawn"}
     model_path = run / f"{train_args.env}.zip"
 
@@ -122,7 +123,7 @@ def main(argv: Optional[list[str]] = None) -> Path:
         json.dump(all_results[0], file, indent=2, default=float)
 
     monitor = run / "monitor.csv"
-    if monitor.is_file() and zoo.read_monitor_csv(monitor).get("r"):
+    if monitor.is_file() and read_monitor_csv(monitor).get("r"):
         source, what = "monitor", "training episodes"
     else:
         source, what = "eval", "evaluation battles"
@@ -145,7 +146,7 @@ def main(argv: Optional[list[str]] = None) -> Path:
 
 def cli(argv: Optional[list[str]] = None) -> int:
     """Run :func:`main`, turning bad-input errors into one clear line and a non-zero exit status."""
-    return zoo.run_cli(main, argv, prog=Path(__file__).name)
+    return run_cli(main, argv, prog=Path(__file__).name)
 
 
 if __name__ == "__main__":

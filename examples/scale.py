@@ -27,7 +27,11 @@ from typing import Any, Optional
 
 import numpy as np
 
-from sb3_coolman import zoo
+from sb3_coolman.zoo.cli import StoreDict, locate_model, run_cli
+from sb3_coolman.zoo.envs import ENV_IDS, get_env_kwargs
+from sb3_coolman.zoo.hyperparams import parse_policy_kwargs
+from sb3_coolman.zoo.models import ALGOS, get_algo_class
+from sb3_coolman.zoo.runs import read_run_config
 
 #: The CSV's columns.
 CSV_COLUMNS = (
@@ -45,7 +49,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--team-sizes", nargs="+", type=int, default=[8, 14, 20, 50, 100, 1000], help="agents per team")
     parser.add_argument("--env", default="battle-8v8", help="env id of the battle settings (opponent, max_cycles, rewards)")
     parser.add_argument("--opponent", default=None, help="random, scripted, dqn or a model path (default: the env id's)")
-    parser.add_argument("--env-kwargs", nargs="+", action=zoo.StoreDict, default={}, help="battle arguments, key:value")
+    parser.add_argument("--env-kwargs", nargs="+", action=StoreDict, default={}, help="battle arguments, key:value")
     parser.add_argument("--map-mode", choices=("density", "fixed"), default="density", help="how maps grow (see above)")
     parser.add_argument("--map-size", type=int, default=None, help="play every team size on this map")
     parser.add_argument("--n-episodes", type=int, default=10, help="battles per model and team size")
@@ -110,7 +114,7 @@ def load_for_team(algo: str, path: Path, team_size: int, env: Any = None, device
     :param device: torch device.
     :return: the model.
     """
-    algo_class = zoo.get_algo_class(algo)
+    algo_class = get_algo_class(algo)
     model = algo_class.load(path, device=device)
     if algo != "coolman_ppo" or model.n_agents == team_size:
         return model
@@ -186,16 +190,16 @@ def critic_explained_variance(model: Any, env: Any, n_steps: int) -> float:
 
 def model_description(algo: str, path: Path) -> dict[str, Any]:
     """The training team size, map and K of a model, from its run folder (or the zip)."""
-    config = zoo.read_run_config(path.parent)
+    config = read_run_config(path.parent)
     env_id = config.get("env", "battle-8v8")
-    env_kwargs = zoo.get_env_kwargs(env_id) if env_id in zoo.ENV_IDS else {}
+    env_kwargs = get_env_kwargs(env_id) if env_id in ENV_IDS else {}
     env_kwargs.update(config.get("env_kwargs", {}))
     k_neighbors = None
     if algo == "coolman_ppo":
-        policy_kwargs = zoo.parse_policy_kwargs(config.get("hyperparams", {}).get("policy_kwargs"))
+        policy_kwargs = parse_policy_kwargs(config.get("hyperparams", {}).get("policy_kwargs"))
         k_neighbors = policy_kwargs.get("k_neighbors")
     if "n_agents" not in env_kwargs or (algo == "coolman_ppo" and k_neighbors is None):
-        model = zoo.get_algo_class(algo).load(path, device="cpu")
+        model = get_algo_class(algo).load(path, device="cpu")
         env_kwargs.setdefault("n_agents", getattr(model, "n_agents", None) or 8)
         if algo == "coolman_ppo":
             k_neighbors = model.policy_kwargs.get("k_neighbors", 2)
@@ -258,11 +262,11 @@ def main(argv: Optional[list[str]] = None) -> Path:
         given = getattr(args, option)
         if given is not None and len(given) != len(args.models):
             parser.error(f"--{option} needs one entry per model ({len(args.models)}), got {len(given)}")
-    if args.env not in zoo.ENV_IDS:
-        parser.error(f"unknown env id {args.env!r}; choose one of {sorted(zoo.ENV_IDS)}")
+    if args.env not in ENV_IDS:
+        parser.error(f"unknown env id {args.env!r}; choose one of {sorted(ENV_IDS)}")
     if min(args.team_sizes) < 1 or args.n_episodes < 1 or args.n_envs < 1 or args.ev_steps < 0:
         parser.error("--team-sizes, --n-episodes and --n-envs must be positive, --ev-steps at least 0")
-    base_kwargs = zoo.get_env_kwargs(args.env)
+    base_kwargs = get_env_kwargs(args.env)
     base_kwargs.update(args.env_kwargs)
     if args.opponent is not None:
         base_kwargs["opponent"] = args.opponent
@@ -272,9 +276,9 @@ def main(argv: Optional[list[str]] = None) -> Path:
     models = []
     for index, spec in enumerate(args.models):
         algo = args.algos[index] if args.algos else None
-        if algo is not None and algo not in zoo.ALGOS:
-            parser.error(f"unknown algorithm {algo!r}; choose one of {sorted(zoo.ALGOS)}")
-        path, algo, _ = zoo.locate_model(algo, args.env, model_path=spec)
+        if algo is not None and algo not in ALGOS:
+            parser.error(f"unknown algorithm {algo!r}; choose one of {sorted(ALGOS)}")
+        path, algo, _ = locate_model(algo, args.env, model_path=spec)
         description = model_description(algo, path)
         default_label = f"{algo}" + (f" K={description['k_neighbors']}" if description["k_neighbors"] else "")
         default_label += f" (trained {description['trained_agents']}v{description['trained_agents']})"
@@ -289,7 +293,7 @@ def main(argv: Optional[list[str]] = None) -> Path:
 
     rows: list[dict[str, Any]] = []
     for algo, path, label, description in models:
-        model = zoo.get_algo_class(algo).load(path, device=args.device)
+        model = get_algo_class(algo).load(path, device=args.device)
         for team_size in args.team_sizes:
             map_size = choose_map_size(team_size, description["trained_agents"], description["trained_map_size"],
                                        args.map_mode, args.map_size)
@@ -351,7 +355,7 @@ def main(argv: Optional[list[str]] = None) -> Path:
 
 def cli(argv: Optional[list[str]] = None) -> int:
     """Run :func:`main`, turning bad-input errors into one clear line and a non-zero exit status."""
-    return zoo.run_cli(main, argv, prog=Path(__file__).name)
+    return run_cli(main, argv, prog=Path(__file__).name)
 
 
 if __name__ == "__main__":

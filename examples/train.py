@@ -32,36 +32,65 @@ from typing import Any, Optional
 import numpy as np
 import yaml
 
-from sb3_coolman import zoo
+from sb3_coolman.zoo.callbacks import (
+    RunCheckpointCallback,
+    RunEvalCallback,
+    StopOnSignalCallback,
+    TensorBoardPurge,
+    make_run_monitor,
+)
+from sb3_coolman.zoo.cli import SIGNAL_EXIT_STATUS, RunInterrupted, SignalStop, StoreDict, run_cli
+from sb3_coolman.zoo.envs import PARALLEL_ENV_IDS, agent_steps_to_calls, get_env_kwargs, make_parallel_env_id, train_env_ids
+from sb3_coolman.zoo.hyperparams import load_hyperparams, preprocess_hyperparams, yaml_error_summary
+from sb3_coolman.zoo.models import (
+    ALGOS,
+    check_saved_model,
+    check_saved_model_path,
+    get_algo_class,
+    model_steps,
+    save_model_atomically,
+    save_replay_buffer_atomically,
+)
+from sb3_coolman.zoo.runs import (
+    DEFAULT_KEEP_CHECKPOINTS,
+    checkpoint_steps,
+    default_log_folder,
+    is_run_folder,
+    latest_model_in_run,
+    new_run_folder,
+    replay_buffer_checkpoint_path,
+    save_checkpoint,
+    save_run_config,
+)
 
 HYPERPARAMS_DIR = Path(__file__).resolve().parent / "hyperparams"
 
 
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--algo", default=None, help=f"algorithm, one of {sorted(zoo.ALGOS)} (required unless --resume)")
-    parser.add_argument("--env", default="battle-8v8", help=f"env id, one of {zoo.train_env_ids()} (default: battle-8v8)")
+    parser.add_argument("--algo", default=None, help=f"algorithm, one of {sorted(ALGOS)} (required unless --resume)")
+    parser.add_argument("--env", default="battle-8v8", help=f"env id, one of {train_env_ids()} (default: battle-8v8)")
     parser.add_argument("-n", "--n-timesteps", type=int, default=None,
                         help="learner agent-steps to train (default: the file's); with --resume, the run's total")
     parser.add_argument("--seed", type=int, default=-1, help="random seed (default: drawn at random, and recorded)")
-    parser.add_argument("-f", "--log-folder", default=str(zoo.default_log_folder()), help="root log folder (default: logs)")
+    parser.add_argument("-f", "--log-folder", default=str(default_log_folder()), help="root log folder (default: logs)")
     parser.add_argument("--eval-freq", type=int, default=25_000, help="evaluate every N agent-steps (<= 0: never)")
     parser.add_argument("--eval-episodes", type=int, default=5, help="battles per evaluation")
     parser.add_argument("--eval-stochastic", action="store_true", help="sample actions during evaluation")
     parser.add_argument("--eval-respawn", action="store_true", help="evaluate with respawn (default: no respawn)")
     parser.add_argument("--save-freq", type=int, default=100_000, help="checkpoint every N agent-steps (<= 0: never)")
-    parser.add_argument("--keep-checkpoints", type=int, default=zoo.DEFAULT_KEEP_CHECKPOINTS,
+    parser.add_argument("--keep-checkpoints", type=int, default=DEFAULT_KEEP_CHECKPOINTS,
                         help="keep the N latest checkpoints (<= 0: all; best and final models are always kept; "
-                             f"default: {zoo.DEFAULT_KEEP_CHECKPOINTS})")
+                             f"default: {DEFAULT_KEEP_CHECKPOINTS})")
     parser.add_argument("--save-replay-buffer", action="store_true", help="also save the replay buffer (off-policy)")
     parser.add_argument("-tb", "--tensorboard-log", default="", help="TensorBoard log folder (default: none)")
     parser.add_argument("-conf", "--conf-file", default=None, help="hyperparameter file (YAML keyed by env id, or a module)")
     parser.add_argument(
-        "-params", "--hyperparams", nargs="+", action=zoo.StoreDict, default={},
+        "-params", "--hyperparams", nargs="+", action=StoreDict, default={},
         help="override hyperparameters, key:value (e.g. learning_rate:1e-4 policy_kwargs:\"dict(k_neighbors=3)\")",
     )
     parser.add_argument(
-        "--env-kwargs", nargs="+", action=zoo.StoreDict, default={},
+        "--env-kwargs", nargs="+", action=StoreDict, default={},
         help="override battle arguments, key:value (e.g. opponent:scripted map_size:16 max_cycles:200)",
     )
     parser.add_argument("-i", "--trained-agent", default="",
@@ -91,16 +120,16 @@ def make_envs(env_kwargs: dict[str, Any], n_envs: int, seed: int, log_path: Path
     :param eval_respawn: evaluate with respawn (default: without, as in the paper's test episodes).
     :param start_steps: the run's step count at the start; a resumed run's ``monitor.csv`` is cut back to it and
         continued (see :func:`sb3_coolman.zoo.make_run_monitor`).
-    :param env_id: the env id; a PettingZoo env id (``zoo.PARALLEL_ENV_IDS``) builds ``make_parallel_vec_env`` envs.
+    :param env_id: the env id; a PettingZoo env id (``PARALLEL_ENV_IDS``) builds ``make_parallel_vec_env`` envs.
     :return: ``(train_env, eval_env)``.
     """
-    if env_id in zoo.PARALLEL_ENV_IDS:
-        train_env = zoo.make_parallel_env_id(env_id, env_kwargs, n_envs, seed, monitor_filename=str(log_path))
-        return train_env, zoo.make_parallel_env_id(env_id, env_kwargs, 1, seed + 10_000)
+    if env_id in PARALLEL_ENV_IDS:
+        train_env = make_parallel_env_id(env_id, env_kwargs, n_envs, seed, monitor_filename=str(log_path))
+        return train_env, make_parallel_env_id(env_id, env_kwargs, 1, seed + 10_000)
 
     from sb3_coolman.envs import BattleVecMonitor, make_battle_vec_env
 
-    train_env = zoo.make_run_monitor(make_battle_vec_env(n_envs=n_envs, seed=seed, monitor=False, **env_kwargs), log_path,
+    train_env = make_run_monitor(make_battle_vec_env(n_envs=n_envs, seed=seed, monitor=False, **env_kwargs), log_path,
                                      start_steps)
     eval_kwargs = {**env_kwargs, "respawn": eval_respawn}
     # one battle copy: SB3's evaluate_policy then hands predict() exactly one team, which is what group models (DGN)
@@ -130,13 +159,13 @@ def resume_arguments(parser: argparse.ArgumentParser, argv: Optional[list[str]],
     :param folder: the run folder.
     :return: the arguments, with ``resume`` set to the folder.
     """
-    if not zoo.is_run_folder(folder):
+    if not is_run_folder(folder):
         raise FileNotFoundError(f"{folder} is not a run folder of examples/train.py (it has no args.yml and config.yml).")
     with open(folder / "args.yml") as file:
         try:
             stored = yaml.safe_load(file) or {}
         except yaml.YAMLError as error:
-            raise ValueError(f"{folder / 'args.yml'} is not valid YAML: {zoo.yaml_error_summary(error)}.") from None
+            raise ValueError(f"{folder / 'args.yml'} is not valid YAML: {yaml_error_summary(error)}.") from None
     dests = {action.dest for action in parser._actions}
     stored = {key: value for key, value in stored.items() if key in dests}
     # the run's entry as it was used (overrides already merged in); -n defaults to the run's total
@@ -159,10 +188,10 @@ def main(argv: Optional[list[str]] = None) -> Path:
     args = parser.parse_args(argv)
     if args.resume is None and args.trained_agent:
         # a model of a run folder: continue that run in its folder (a zip elsewhere starts a new run, as in RL Zoo)
-        path = zoo.check_saved_model_path(args.trained_agent)
-        if args.algo in zoo.ALGOS:
-            zoo.check_saved_model(path, args.algo)  # "saved by X, not by Y: pass --algo X" before anything else
-        if zoo.is_run_folder(path.parent):
+        path = check_saved_model_path(args.trained_agent)
+        if args.algo in ALGOS:
+            check_saved_model(path, args.algo)  # "saved by X, not by Y: pass --algo X" before anything else
+        if is_run_folder(path.parent):
             args.resume = str(path.parent)
     if args.resume is not None:
         args = resume_arguments(parser, sys.argv[1:] if argv is None else argv, Path(args.resume))
@@ -178,17 +207,17 @@ def resume_point(args: argparse.Namespace, folder: Path) -> Path:
     :param folder: the run folder.
     :return: the model zip.
     """
-    latest, latest_steps, damaged = zoo.latest_model_in_run(folder, args.env)
+    latest, latest_steps, damaged = latest_model_in_run(folder, args.env)
     for path in damaged:
         print(f"WARNING: {path} cannot be read (damaged by a kill?); passed over")
     if not args.trained_agent:
         return latest
-    path = zoo.check_saved_model_path(args.trained_agent)
+    path = check_saved_model_path(args.trained_agent)
     if path.resolve().parent != folder.resolve():
         raise ValueError(f"-i {path} is not a model of the run {folder} being resumed.")
     if path.name == "best_model.zip":
         raise ValueError(f"{path} is the best evaluation's model, not a point of the run to continue: use --resume {folder}.")
-    steps = zoo.model_steps(path)
+    steps = model_steps(path)
     if steps is not None and steps < latest_steps:
         raise ValueError(
             f"{path} is at {steps} agent-steps but the run's latest model {latest.name} is at {latest_steps}: --resume "
@@ -216,21 +245,21 @@ def make_callbacks(args: argparse.Namespace, log_path: Path, eval_env: Any, n_sl
     callbacks = []
     if args.eval_freq > 0:
         callbacks.append(
-            zoo.RunEvalCallback(
+            RunEvalCallback(
                 eval_env,
                 log_path,
                 start_steps=start_steps,
                 # evaluate_policy counts episodes per slot: one battle ends the episodes of all its n_agents slots
                 n_eval_episodes=args.eval_episodes * n_agents,
-                eval_freq=zoo.agent_steps_to_calls(args.eval_freq, n_slots),
+                eval_freq=agent_steps_to_calls(args.eval_freq, n_slots),
                 deterministic=not args.eval_stochastic,
                 verbose=args.verbose,
             )
         )
     if args.save_freq > 0:
         callbacks.append(
-            zoo.RunCheckpointCallback(
-                save_freq=zoo.agent_steps_to_calls(args.save_freq, n_slots),
+            RunCheckpointCallback(
+                save_freq=agent_steps_to_calls(args.save_freq, n_slots),
                 save_path=log_path,
                 save_replay_buffer=args.save_replay_buffer,
                 keep=args.keep_checkpoints,
@@ -238,7 +267,7 @@ def make_callbacks(args: argparse.Namespace, log_path: Path, eval_env: Any, n_sl
             )
         )
     if args.tensorboard_log and start_steps > 0:
-        callbacks.append(zoo.TensorBoardPurge(start_steps))
+        callbacks.append(TensorBoardPurge(start_steps))
     return callbacks
 
 
@@ -252,9 +281,9 @@ def load_replay_buffer(model: Any, trained_agent: Path) -> None:
     """
     if not hasattr(model, "load_replay_buffer"):
         return
-    steps = zoo.checkpoint_steps(trained_agent)
+    steps = checkpoint_steps(trained_agent)
     path = (trained_agent.parent / "replay_buffer.pkl" if steps is None
-            else zoo.replay_buffer_checkpoint_path(trained_agent.parent, steps))
+            else replay_buffer_checkpoint_path(trained_agent.parent, steps))
     if path.is_file():
         model.load_replay_buffer(path)
     else:
@@ -272,32 +301,32 @@ def train(parser: argparse.ArgumentParser, args: argparse.Namespace) -> Path:
     """
     if args.algo is None:
         parser.error("the following argument is required: --algo (or --resume RUN_FOLDER)")
-    if args.algo not in zoo.ALGOS:
-        parser.error(f"unknown algorithm {args.algo!r}; choose one of {sorted(zoo.ALGOS)}")
-    if args.env not in zoo.train_env_ids():
-        parser.error(f"unknown env id {args.env!r}; choose one of {zoo.train_env_ids()}")
+    if args.algo not in ALGOS:
+        parser.error(f"unknown algorithm {args.algo!r}; choose one of {sorted(ALGOS)}")
+    if args.env not in train_env_ids():
+        parser.error(f"unknown env id {args.env!r}; choose one of {train_env_ids()}")
     if args.eval_episodes < 1:
         parser.error("--eval-episodes must be at least 1")
     if args.n_timesteps is not None and args.n_timesteps <= 0:
         parser.error(f"-n/--n-timesteps must be positive, got {args.n_timesteps} (leave it out for the file's budget)")
-    algo_class = zoo.get_algo_class(args.algo)
+    algo_class = get_algo_class(args.algo)
     resume_folder = Path(args.resume) if getattr(args, "resume", None) else None
     if resume_folder is not None:
-        trained_agent = zoo.check_saved_model(resume_point(args, resume_folder), args.algo)
+        trained_agent = check_saved_model(resume_point(args, resume_folder), args.algo)
     else:
-        trained_agent = zoo.check_saved_model(args.trained_agent, args.algo) if args.trained_agent else None
+        trained_agent = check_saved_model(args.trained_agent, args.algo) if args.trained_agent else None
     # the run's step count at the start: monitor rows and evaluations are numbered from it
-    start_steps = 0 if trained_agent is None else zoo.model_steps(trained_agent) or 0
+    start_steps = 0 if trained_agent is None else model_steps(trained_agent) or 0
 
     seed = args.seed if args.seed >= 0 else int(np.random.randint(2**31 - 1))
-    raw_hyperparams, source = zoo.load_hyperparams(args.algo, args.env, HYPERPARAMS_DIR, args.conf_file)
+    raw_hyperparams, source = load_hyperparams(args.algo, args.env, HYPERPARAMS_DIR, args.conf_file)
     raw_hyperparams.update(args.hyperparams)
-    algo_kwargs, settings = zoo.preprocess_hyperparams(raw_hyperparams, algo_class)
+    algo_kwargs, settings = preprocess_hyperparams(raw_hyperparams, algo_class)
     flags = {"seed": "--seed", "verbose": "--verbose", "device": "--device", "tensorboard_log": "-tb"}
     set_twice = sorted(key for key in algo_kwargs if key in flags)
     if set_twice:
         parser.error(f"set {set_twice} with {[flags[key] for key in set_twice]}, not as hyperparameters")
-    env_kwargs = {**zoo.get_env_kwargs(args.env), **settings["env_kwargs"], **args.env_kwargs}
+    env_kwargs = {**get_env_kwargs(args.env), **settings["env_kwargs"], **args.env_kwargs}
     n_timesteps = args.n_timesteps if args.n_timesteps is not None else settings["n_timesteps"]
     if n_timesteps is None or n_timesteps <= 0:
         parser.error(f"no n_timesteps in {source} for {args.env}: pass -n")
@@ -309,10 +338,10 @@ def train(parser: argparse.ArgumentParser, args: argparse.Namespace) -> Path:
     used_hyperparams = {**raw_hyperparams, "n_timesteps": n_timesteps, "n_envs": settings["n_envs"],
                         "policy": settings["policy"], "env_kwargs": env_kwargs}
     if resume_folder is None:
-        log_path = zoo.new_run_folder(args.log_folder, args.algo, args.env)
+        log_path = new_run_folder(args.log_folder, args.algo, args.env)
         cli_args = {**vars(args), "seed": seed, "hyperparams_file": source, "trained_agent": str(trained_agent or "")}
         cli_args.pop("resume", None)
-        zoo.save_run_config(log_path, args.env, used_hyperparams, cli_args)
+        save_run_config(log_path, args.env, used_hyperparams, cli_args)
         print(f"Run folder: {log_path}  (hyperparameters from {source}, seed {seed})")
     else:
         log_path = resume_folder
@@ -321,7 +350,7 @@ def train(parser: argparse.ArgumentParser, args: argparse.Namespace) -> Path:
         cli_args["resumes"] = [*cli_args.get("resumes", []), {
             "from": trained_agent.name, "agent_steps": start_steps, "n_timesteps": n_timesteps,
             "time": time.strftime("%Y-%m-%dT%H:%M:%S")}]
-        zoo.save_run_config(log_path, args.env, used_hyperparams, cli_args)
+        save_run_config(log_path, args.env, used_hyperparams, cli_args)
         print(f"Resuming {log_path} from {trained_agent.name} at {start_steps} agent-steps, up to {n_timesteps}")
     # a resumed run draws new battles and new randomness (the run's seed again would replay the run's start)
     run_seed = seed if start_steps == 0 else (seed + start_steps) % (2**31 - 1)
@@ -363,11 +392,11 @@ def train(parser: argparse.ArgumentParser, args: argparse.Namespace) -> Path:
         progress_bar = False
     start = time.time()
     interrupted = None
-    with zoo.SignalStop() as stop:
+    with SignalStop() as stop:
         try:
             model.learn(
                 total_timesteps=n_timesteps - start_steps if resume_folder is not None else n_timesteps,
-                callback=[zoo.StopOnSignalCallback(stop), *callbacks],
+                callback=[StopOnSignalCallback(stop), *callbacks],
                 progress_bar=progress_bar,
                 reset_num_timesteps=trained_agent is None,
                 # the algorithm in the name: runs of several algorithms may share one TensorBoard folder
@@ -379,16 +408,16 @@ def train(parser: argparse.ArgumentParser, args: argparse.Namespace) -> Path:
             train_env.close()
             eval_env.close()
         interrupted = interrupted or stop.requested
-    final_path = zoo.save_model_atomically(model, log_path / f"{args.env}.zip")
+    final_path = save_model_atomically(model, log_path / f"{args.env}.zip")
     if interrupted is not None:
-        checkpoint = zoo.save_checkpoint(model, log_path, args.save_replay_buffer, args.keep_checkpoints)
-        raise zoo.RunInterrupted(
+        checkpoint = save_checkpoint(model, log_path, args.save_replay_buffer, args.keep_checkpoints)
+        raise RunInterrupted(
             f"interrupted by {interrupted} after {model.num_timesteps} agent-steps ({time.time() - start:.0f} s); saved "
             f"{checkpoint} and {final_path}. Resume with: python examples/train.py --resume {log_path}",
-            zoo.SIGNAL_EXIT_STATUS.get(interrupted, 130),
+            SIGNAL_EXIT_STATUS.get(interrupted, 130),
         )
     if args.save_replay_buffer:
-        zoo.save_replay_buffer_atomically(model, log_path / "replay_buffer.pkl")
+        save_replay_buffer_atomically(model, log_path / "replay_buffer.pkl")
     elapsed = time.time() - start
     print(f"Saved {final_path} after {model.num_timesteps} agent-steps ({elapsed:.0f} s)")
     return log_path
@@ -396,7 +425,7 @@ def train(parser: argparse.ArgumentParser, args: argparse.Namespace) -> Path:
 
 def cli(argv: Optional[list[str]] = None) -> int:
     """Run :func:`main`, turning bad-input errors into one clear line and a non-zero exit status."""
-    return zoo.run_cli(main, argv, prog=Path(__file__).name)
+    return run_cli(main, argv, prog=Path(__file__).name)
 
 
 if __name__ == "__main__":

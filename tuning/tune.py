@@ -31,10 +31,13 @@ import sys
 from pathlib import Path
 from typing import Any, Callable, Optional
 
-from sb3_coolman import zoo
 from sb3_coolman.tuning.objective import DEFAULT_ALGO, ObjectiveSettings
 from sb3_coolman.tuning.samplers import OPTIONAL_PARAMS, SEARCH_SPACES
 from sb3_coolman.tuning.storage import is_rdb_url, journal_storage_error, storage_url
+from sb3_coolman.zoo.cli import StoreDict, run_cli
+from sb3_coolman.zoo.envs import ENV_IDS
+from sb3_coolman.zoo.hyperparams import load_hyperparams
+from sb3_coolman.zoo.runs import default_log_folder
 
 REPO_ROOT = Path(__file__).resolve().parent.parent
 DEFAULT_CONF = REPO_ROOT / "examples" / "hyperparams" / f"{DEFAULT_ALGO}.yml"
@@ -42,7 +45,7 @@ DEFAULT_CONF = REPO_ROOT / "examples" / "hyperparams" / f"{DEFAULT_ALGO}.yml"
 
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--env", default="battle-8v8", help=f"env id, one of {sorted(zoo.ENV_IDS)} (default: battle-8v8)")
+    parser.add_argument("--env", default="battle-8v8", help=f"env id, one of {sorted(ENV_IDS)} (default: battle-8v8)")
     parser.add_argument("--n-trials", type=int, default=50,
                         help="trials this worker runs, as in rl_zoo3 (default: 50); see --max-total-trials")
     parser.add_argument("--max-total-trials", type=int, default=None,
@@ -58,7 +61,7 @@ def build_parser() -> argparse.ArgumentParser:
                              "URL); default: the embedded SQLite file <run folder>/study.db")
     parser.add_argument("--study-name", default=None,
                         help="study name (default: <algo>-<env>-<search space>-<n timesteps>, the same for the same command)")
-    parser.add_argument("-f", "--log-folder", default=str(zoo.default_log_folder()),
+    parser.add_argument("-f", "--log-folder", default=str(default_log_folder()),
                         help="root log folder; the run folder is <log folder>/tuning/<study name> (default: logs)")
     parser.add_argument("--sampler", choices=("tpe", "random"), default="tpe", help="sampler (default: tpe)")
     parser.add_argument("--pruner", choices=("median", "none"), default="median", help="pruner (default: median)")
@@ -74,9 +77,9 @@ def build_parser() -> argparse.ArgumentParser:
                         help=f"optional dimensions to search, instead of --search-space's ({', '.join(OPTIONAL_PARAMS)})")
     parser.add_argument("-conf", "--conf-file", default=None,
                         help=f"base hyperparameter file (default: {DEFAULT_CONF.relative_to(REPO_ROOT)})")
-    parser.add_argument("-params", "--hyperparams", nargs="+", action=zoo.StoreDict, default={},
+    parser.add_argument("-params", "--hyperparams", nargs="+", action=StoreDict, default={},
                         help="override base hyperparameters, key:value (e.g. n_envs:2 n_steps:64 batch_size:256)")
-    parser.add_argument("--env-kwargs", nargs="+", action=zoo.StoreDict, default={},
+    parser.add_argument("--env-kwargs", nargs="+", action=StoreDict, default={},
                         help="override battle arguments, key:value (e.g. opponent:scripted max_cycles:200)")
     parser.add_argument("--heartbeat-interval", type=int, default=60,
                         help="seconds between two heartbeats of a running trial (default: 60)")
@@ -134,8 +137,8 @@ def main(argv: Optional[list[str]] = None) -> int:
     """
     parser = build_parser()
     args = parser.parse_args(argv)
-    if args.env not in zoo.ENV_IDS:
-        parser.error(f"unknown env id {args.env!r}; choose one of {sorted(zoo.ENV_IDS)}")
+    if args.env not in ENV_IDS:
+        parser.error(f"unknown env id {args.env!r}; choose one of {sorted(ENV_IDS)}")
     if args.storage is not None and "://" not in args.storage:
         parser.error(journal_storage_error(args.storage))
     if args.storage is not None and not is_rdb_url(args.storage):
@@ -152,7 +155,7 @@ def main(argv: Optional[list[str]] = None) -> int:
     from sb3_coolman.tuning.study import StudyConfig, create_or_load_study, default_study_name, run_study, write_summary
 
     conf_file = args.conf_file if args.conf_file is not None else DEFAULT_CONF
-    base_hyperparams, source = zoo.load_hyperparams(DEFAULT_ALGO, args.env, conf_file=conf_file)
+    base_hyperparams, source = load_hyperparams(DEFAULT_ALGO, args.env, conf_file=conf_file)
     base_hyperparams.update(args.hyperparams)
     include = tuple(args.include) if args.include is not None else SEARCH_SPACES[args.search_space]
     search_space = args.search_space if args.include is None else "+".join(["core", *include])
@@ -226,7 +229,7 @@ def cli(argv: Optional[list[str]] = None) -> int:
     def run(arguments: Optional[list[str]]) -> None:
         status["code"] = main(arguments)
 
-    error_status = zoo.run_cli(run, argv, prog=Path(__file__).name)
+    error_status = run_cli(run, argv, prog=Path(__file__).name)
     return error_status or status["code"]
 
 

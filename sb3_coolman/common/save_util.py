@@ -146,10 +146,10 @@ def check_saved_algorithm(path: Union[str, pathlib.Path, io.BufferedIOBase], alg
     bases = accepted_policy_bases(algo_class)
     if policy_class is None or not bases or issubclass(policy_class, bases):
         return
-    from sb3_coolman import zoo  # lazily: zoo imports the algorithms lazily too
+    from sb3_coolman.zoo.models import ALGOS, algo_of_policy_class
 
-    saved_by = zoo.algo_of_policy_class(policy_class)
-    algo_names = {name: class_name for name, (_, class_name) in zoo.ALGOS.items()}
+    saved_by = algo_of_policy_class(policy_class)
+    algo_names = {name: class_name for name, (_, class_name) in ALGOS.items()}
     by = f" by {algo_names[saved_by]} ({saved_by!r})" if saved_by is not None else ""
     raise ValueError(
         f"{path} was saved{by} with policy {policy_class.__module__}.{policy_class.__qualname__}, not by "

@@ -22,13 +22,15 @@ from typing import Any, Callable, Optional, Protocol
 import optuna
 from stable_baselines3.common.callbacks import BaseCallback
 
-from sb3_coolman import zoo
 from sb3_coolman.tuning.samplers import (
     POLICY_KWARGS_PARAMS,
     check_include,
     max_n_steps_exponent,
     sample_coolman_params,
 )
+from sb3_coolman.zoo.envs import get_env_kwargs
+from sb3_coolman.zoo.hyperparams import SCHEDULE_KEYS, preprocess_hyperparams, to_yaml_value
+from sb3_coolman.zoo.models import get_algo_class
 
 #: The algorithm tuned by default (a key of :data:`sb3_coolman.zoo.ALGOS`).
 DEFAULT_ALGO = "coolman_ppo"
@@ -92,13 +94,13 @@ class ObjectiveSettings:
         if self.n_timesteps < self.n_evaluations:
             raise ValueError(f"n_timesteps ({self.n_timesteps}) must be at least n_evaluations ({self.n_evaluations}).")
         # fails early, with the list of known ids, on a typo
-        zoo.get_env_kwargs(self.env_id)
+        get_env_kwargs(self.env_id)
 
     @property
     def battle_kwargs(self) -> dict[str, Any]:
         """The battle's keyword arguments: the env id's, then the base entry's ``env_kwargs``, then ``env_kwargs``."""
         return {
-            **zoo.get_env_kwargs(self.env_id),
+            **get_env_kwargs(self.env_id),
             **dict(self.base_hyperparams.get("env_kwargs") or {}),
             **self.env_kwargs,
         }
@@ -132,8 +134,8 @@ class ObjectiveSettings:
             "eval_episodes": int(self.eval_episodes),
             "deterministic_eval": bool(self.deterministic_eval),
             "include": list(self.include),
-            "base_hyperparams": zoo.to_yaml_value(self.base_hyperparams),
-            "battle_kwargs": zoo.to_yaml_value(self.battle_kwargs),
+            "base_hyperparams": to_yaml_value(self.base_hyperparams),
+            "battle_kwargs": to_yaml_value(self.battle_kwargs),
         }
         return record
 
@@ -201,7 +203,7 @@ def trial_entry(sampled: dict[str, Any], settings: ObjectiveSettings) -> dict[st
         if key in POLICY_KWARGS_PARAMS:  # a custom sampler may return them at top level
             policy_overrides[key] = sampled.pop(key)
     for key, value in sampled.items():
-        if key in zoo.SCHEDULE_KEYS:
+        if key in SCHEDULE_KEYS:
             value = _keep_schedule_form(entry.get(key), value)
         entry[key] = value
     if policy_overrides:
@@ -323,8 +325,8 @@ def train_and_evaluate(
     from sb3_coolman.envs import make_battle_vec_env
     from sb3_coolman.evaluation import evaluate_battle
 
-    algo_class = zoo.get_algo_class(settings.algo)
-    algo_kwargs, zoo_settings = zoo.preprocess_hyperparams(entry, algo_class)
+    algo_class = get_algo_class(settings.algo)
+    algo_kwargs, zoo_settings = preprocess_hyperparams(entry, algo_class)
     battle_kwargs = {**settings.battle_kwargs, **zoo_settings["env_kwargs"]}
     check_budget(entry, settings)
     eval_seed = None if settings.seed is None else int(settings.seed) + 10_000
@@ -428,7 +430,7 @@ class CoolmanObjective:
 
     def __call__(self, trial: optuna.Trial) -> float:
         entry = self.sample_entry(trial)
-        trial.set_user_attr("hyperparams", zoo.to_yaml_value(entry))
+        trial.set_user_attr("hyperparams", to_yaml_value(entry))
         evaluations: list[dict[str, float]] = []
         trial.set_user_attr("evaluations", evaluations)  # a retried trial inherits its original's attributes
 

@@ -34,7 +34,6 @@ import yaml
 from optuna.study import MaxTrialsCallback
 from optuna.trial import FrozenTrial, TrialState
 
-from sb3_coolman import zoo
 from sb3_coolman.tuning.objective import CoolmanObjective, ObjectiveSettings, Trainer
 from sb3_coolman.tuning.storage import (
     WORKER_ATTR,
@@ -44,6 +43,7 @@ from sb3_coolman.tuning.storage import (
     make_storage,
     requeue_interrupted_trial,
 )
+from sb3_coolman.zoo.hyperparams import to_yaml_value
 
 #: Study user attribute holding :meth:`ObjectiveSettings.to_record`.
 SETTINGS_ATTR = "sb3_coolman_settings"
@@ -518,7 +518,7 @@ def write_best_hyperparams(
         f"# Tuned: {', '.join(sorted(best.params))}. Written {datetime.datetime.now().isoformat(timespec='seconds')}.",
         f"# Train: python examples/train.py --algo {settings.algo} --env {settings.env_id} -conf {path.name}",
     ]
-    body = yaml.safe_dump({settings.env_id: zoo.to_yaml_value(entry)}, sort_keys=False)
+    body = yaml.safe_dump({settings.env_id: to_yaml_value(entry)}, sort_keys=False)
     path.write_text("\n".join(header) + "\n" + body)
     return path
 

@@ -1,0 +1,190 @@
+"""
+Command-line helpers shared by the scripts: ``key:value`` arguments, the RL Zoo-style arguments that pick one model,
+clear errors and exit statuses, and signals that stop a run cleanly.
+"""
+
+import argparse
+import os
+from pathlib import Path
+from typing import Any, Callable, Optional, Union
+
+from sb3_coolman.zoo.envs import ENV_IDS, get_env_kwargs
+from sb3_coolman.zoo.hyperparams import parse_value
+from sb3_coolman.zoo.models import ALGOS, algo_of_saved_model, check_saved_model, check_saved_model_path
+from sb3_coolman.zoo.runs import default_log_folder, find_model_in_run, read_run_config, run_folder
+
+
+class StoreDict(argparse.Action):
+    """
+    ``argparse`` action for ``key:value`` pairs (RL Zoo's ``--hyperparams`` / ``--env-kwargs``): values are parsed by
+    :func:`parse_value`.
+    """
+
+    def __call__(self, parser, namespace, values, option_string=None):
+        result = {}
+        for item in values:
+            if ":" not in item:
+                parser.error(f"{option_string} expects key:value pairs, got {item!r}.")
+            key, value = item.split(":", 1)
+            # policy_kwargs stay a Python expression string (parsed later by parse_policy_kwargs) so that config.yml
+            # records them as given and can be passed back to -conf
+            result[key] = value if key == "policy_kwargs" else parse_value(value)
+        setattr(namespace, self.dest, result)
+
+
+
+def run_cli(main: Callable[[Optional[list[str]]], Any], argv: Optional[list[str]] = None, prog: str = "") -> int:
+    """
+    Run a script's ``main`` and turn the errors of bad input (``ValueError``, ``FileNotFoundError``, ``ImportError``)
+    into one clear line on stderr and exit status 2, as ``argparse`` does for bad arguments. Set
+    ``SB3_COOLMAN_DEBUG=1`` to get the traceback instead. A run stopped by a signal (:class:`RunInterrupted`) prints
+    what it saved and exits with 130 (SIGINT) or 143 (SIGTERM).
+
+    :param main: the script's main function.
+    :param argv: its arguments.
+    :param prog: the script's name for the message.
+    :return: the exit status.
+    """
+    import sys
+
+    try:
+        main(argv)
+    except RunInterrupted as interrupted:
+        print(f"{prog}: {interrupted}", file=sys.stderr)
+        return interrupted.exit_status
+    except (ValueError, FileNotFoundError, ImportError) as error:
+        if os.environ.get("SB3_COOLMAN_DEBUG"):
+            raise
+        print(f"{prog}: error: {error}", file=sys.stderr)
+        return 2
+    return 0
+
+
+
+def locate_model(
+    algo: Optional[str],
+    env_id: str,
+    model_path: Union[str, Path, None] = None,
+    log_folder: Union[str, Path, None] = None,
+    exp_id: int = 0,
+    load_best: bool = False,
+    load_checkpoint: Optional[int] = None,
+    load_last_checkpoint: bool = False,
+) -> tuple[Path, str, dict[str, Any]]:
+    """
+    Find a model either by path or RL Zoo-style (``<log folder>/<algo>/<env id>_<exp id>/``), check which algorithm
+    saved it, and read the battle settings it was trained with.
+
+    :param algo: the algorithm; ``None`` reads it from the zip (only with ``model_path``).
+    :param env_id: the env id (names the run folder and the final model).
+    :param model_path: a model zip; when given, the run folder arguments are ignored.
+    :param log_folder: the root log folder.
+    :param exp_id: the run number, 0 for the latest.
+    :param load_best: take the run's ``best_model.zip``.
+    :param load_checkpoint: take the run's checkpoint after this many agent-steps.
+    :param load_last_checkpoint: take the run's latest checkpoint.
+    :return: the zip path, the algorithm, and the battle keyword arguments of the run (from its ``config.yml``; the
+        env id's defaults when the zip is not inside a run folder).
+    """
+    if model_path is not None:
+        path = check_saved_model_path(model_path)
+        if algo is None:
+            algo = algo_of_saved_model(path)
+            if algo is None:
+                raise ValueError(f"Cannot tell which algorithm saved {path}; pass --algo (one of {sorted(ALGOS)}).")
+        folder = path.parent
+    else:
+        if algo is None:
+            raise ValueError("Pass --algo (and --env, -f, --exp-id) or the path of a model zip.")
+        folder = run_folder(log_folder if log_folder is not None else default_log_folder(), algo, env_id, exp_id)
+        path = find_model_in_run(folder, env_id, load_best, load_checkpoint, load_last_checkpoint)
+    path = check_saved_model(path, algo)
+    env_kwargs = get_env_kwargs(env_id)
+    env_kwargs.update(read_run_config(folder).get("env_kwargs", {}))
+    return path, algo, env_kwargs
+
+
+
+def add_model_arguments(parser: argparse.ArgumentParser) -> None:
+    """The RL Zoo-style arguments that pick one model (shared with the other scripts)."""
+    parser.add_argument("--algo", default=None, help=f"algorithm, one of {sorted(ALGOS)} (default: read from the zip)")
+    parser.add_argument("--env", default="battle-8v8", help=f"env id, one of {sorted(ENV_IDS)}")
+    parser.add_argument("--model", default=None, help="path of a model zip (instead of the run folder arguments)")
+    parser.add_argument("-f", "--log-folder", default=str(default_log_folder()), help="root log folder (default: logs)")
+    parser.add_argument("--exp-id", type=int, default=0, help="run number (default: 0, the latest)")
+    group = parser.add_mutually_exclusive_group()
+    group.add_argument("--load-best", action="store_true", help="load best_model.zip of the run")
+    group.add_argument("--load-checkpoint", type=int, default=None, help="load the checkpoint after this many agent-steps")
+    group.add_argument("--load-last-checkpoint", action="store_true", help="load the run's latest checkpoint")
+
+
+
+def locate_from_args(parser: argparse.ArgumentParser, args: argparse.Namespace) -> tuple[Path, str, dict[str, Any]]:
+    """:func:`locate_model` with the arguments of :func:`add_model_arguments` (bad ones end in ``parser.error``)."""
+    if args.algo is not None and args.algo not in ALGOS:
+        parser.error(f"unknown algorithm {args.algo!r}; choose one of {sorted(ALGOS)}")
+    if args.env not in ENV_IDS:
+        parser.error(f"unknown env id {args.env!r}; choose one of {sorted(ENV_IDS)}")
+    return locate_model(
+        args.algo, args.env, args.model, args.log_folder, args.exp_id, args.load_best, args.load_checkpoint,
+        args.load_last_checkpoint,
+    )
+
+
+#: Exit status of a run stopped by each signal (128 + the signal's number, as a shell reports it).
+SIGNAL_EXIT_STATUS = {"SIGINT": 130, "SIGTERM": 143}
+
+
+
+class RunInterrupted(Exception):
+    """
+    A run was stopped by SIGINT or SIGTERM after saving its model; :func:`run_cli` prints the message and exits with
+    ``exit_status`` (130 or 143), so that a wrapper can tell an interrupted run from a finished one.
+
+    :param message: what was saved and how to resume.
+    :param exit_status: the process exit status.
+    """
+
+    def __init__(self, message: str, exit_status: int) -> None:
+        super().__init__(message)
+        self.exit_status = exit_status
+
+
+
+class SignalStop:
+    """
+    Context manager that turns the first SIGINT or SIGTERM into a request to stop (``requested`` holds the signal's
+    name), which :class:`StopOnSignalCallback` honours at the next environment step, so that the run stops between
+    two steps and saves a consistent model. A second signal raises ``KeyboardInterrupt`` at once. The previous
+    handlers are restored on exit. Outside the main thread (where Python cannot install handlers) it does nothing.
+    """
+
+    def __init__(self) -> None:
+        self.requested: Optional[str] = None
+        self._previous: dict[int, Any] = {}
+
+    def _handle(self, signum: int, frame: Any) -> None:
+        import signal
+
+        name = signal.Signals(signum).name
+        if self.requested is not None:
+            raise KeyboardInterrupt(f"second signal ({name})")
+        self.requested = name
+        print(f"\n{name} received: stopping at the next step and saving the model (send it again to stop at once)",
+              flush=True)
+
+    def __enter__(self) -> "SignalStop":
+        import signal
+        import threading
+
+        if threading.current_thread() is threading.main_thread():
+            for signum in (signal.SIGINT, signal.SIGTERM):
+                self._previous[signum] = signal.signal(signum, self._handle)
+        return self
+
+    def __exit__(self, *exc_info: Any) -> None:
+        import signal
+
+        for signum, handler in self._previous.items():
+            signal.signal(signum, handler)
+        self._previous.clear()
