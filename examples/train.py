@@ -10,7 +10,9 @@ Train an agent on the battle, RL Zoo-style.
 
 Hyperparameters come from ``examples/hyperparams/<algo>.yml`` (keyed by env id) or from ``-conf FILE``; every
 frequency (``-n``, ``--eval-freq``, ``--save-freq``) counts learner agent-steps (samples), and ``--eval-episodes``
-counts battles. The run goes to ``<log folder>/<algo>/<env>_<run>/`` (see :mod:`sb3_coolman.zoo`).
+counts battles. The run goes to ``<log folder>/<algo>/<env>_<run>/``, its settings to ``<env>/config.yml`` and
+``<env>/args.yml`` in it (RL Zoo's places, see :mod:`sb3_coolman.zoo.runs`), TensorBoard (``-tb DIR``) to
+``DIR/<env>/<algo name>_<run>``.
 
 Interrupting and resuming: SIGINT (Ctrl-C) and SIGTERM (``timeout``, a batch scheduler, ``docker stop``) stop the run
 at the next environment step (after the gradient update in progress), save a checkpoint and the model, and exit with
@@ -59,8 +61,11 @@ from sb3_coolman.zoo.runs import (
     latest_model_in_run,
     new_run_folder,
     replay_buffer_checkpoint_path,
+    run_id_of_folder,
+    run_settings_folder,
     save_checkpoint,
     save_run_config,
+    tensorboard_run_folder,
 )
 
 HYPERPARAMS_DIR = Path(__file__).resolve().parent / "hyperparams"
@@ -77,14 +82,25 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--eval-freq", type=int, default=25_000, help="evaluate every N agent-steps (<= 0: never)")
     parser.add_argument("--eval-episodes", type=int, default=5, help="battles per evaluation")
     parser.add_argument("--eval-stochastic", action="store_true", help="sample actions during evaluation")
-    parser.add_argument("--eval-respawn", action="store_true", help="evaluate with respawn (default: no respawn)")
+    parser.add_argument("--eval-respawn", action="store_true",
+                        help="evaluate with respawn (default: no respawn); short for --eval-env-kwargs respawn:True")
+    parser.add_argument(
+        "--eval-env-kwargs", nargs="+", action=StoreDict, default={},
+        help="override the evaluation env's arguments, key:value, over the training env's (e.g. opponent:scripted)",
+    )
+    parser.add_argument("--n-eval-envs", type=int, default=1,
+                        help="env copies of the evaluation env (default: 1); --eval-episodes must be a multiple of it")
+    parser.add_argument("--log-interval", type=int, default=-1,
+                        help="log every N rollouts (on-policy) or episodes (off-policy) (default: -1, the algorithm's)")
     parser.add_argument("--save-freq", type=int, default=100_000, help="checkpoint every N agent-steps (<= 0: never)")
     parser.add_argument("--keep-checkpoints", type=int, default=DEFAULT_KEEP_CHECKPOINTS,
                         help="keep the N latest checkpoints (<= 0: all; best and final models are always kept; "
                              f"default: {DEFAULT_KEEP_CHECKPOINTS})")
     parser.add_argument("--save-replay-buffer", action="store_true", help="also save the replay buffer (off-policy)")
-    parser.add_argument("-tb", "--tensorboard-log", default="", help="TensorBoard log folder (default: none)")
-    parser.add_argument("-conf", "--conf-file", default=None, help="hyperparameter file (YAML keyed by env id, or a module)")
+    parser.add_argument("-tb", "--tensorboard-log", default="",
+                        help="TensorBoard log folder; a run writes to DIR/<env id>/<algo name>_<run number> (default: none)")
+    parser.add_argument("-conf", "--conf-file", default=None,
+                        help="hyperparameter file keyed by env id: YAML, a .py file defining `hyperparams`, or a module")
     parser.add_argument(
         "-params", "--hyperparams", nargs="+", action=StoreDict, default={},
         help="override hyperparameters, key:value (e.g. learning_rate:1e-4 policy_kwargs:\"dict(k_neighbors=3)\")",
@@ -108,33 +124,35 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
-def make_envs(env_kwargs: dict[str, Any], n_envs: int, seed: int, log_path: Path, eval_respawn: bool,
-              start_steps: int = 0, env_id: str = ""):
+def make_envs(env_kwargs: dict[str, Any], n_envs: int, seed: int, log_path: Path, eval_env_kwargs: dict[str, Any],
+              start_steps: int = 0, env_id: str = "", n_eval_envs: int = 1):
     """
-    The training vec env (with a monitor CSV in the run folder) and the evaluation vec env (one battle copy).
+    The training vec env (with a monitor CSV in the run folder) and the evaluation vec env.
 
     :param env_kwargs: battle keyword arguments.
     :param n_envs: battle copies for training.
     :param seed: the run's seed; the evaluation env gets a distant one so its battles differ from training's.
     :param log_path: the run folder (``monitor.csv`` goes there).
-    :param eval_respawn: evaluate with respawn (default: without, as in the paper's test episodes).
+    :param eval_env_kwargs: the evaluation env's arguments over ``env_kwargs`` (``--eval-env-kwargs``; the battle
+        evaluates without respawn unless they say ``respawn=True``, as in the paper's test episodes).
     :param start_steps: the run's step count at the start; a resumed run's ``monitor.csv`` is cut back to it and
-        continued (see :func:`sb3_coolman.zoo.make_run_monitor`).
+        continued (see :func:`sb3_coolman.zoo.callbacks.make_run_monitor`).
     :param env_id: the env id; a PettingZoo env id (``PARALLEL_ENV_IDS``) builds ``make_parallel_vec_env`` envs.
+    :param n_eval_envs: env copies of the evaluation env.
     :return: ``(train_env, eval_env)``.
     """
     if env_id in PARALLEL_ENV_IDS:
         train_env = make_parallel_env_id(env_id, env_kwargs, n_envs, seed, monitor_filename=str(log_path))
-        return train_env, make_parallel_env_id(env_id, env_kwargs, 1, seed + 10_000)
+        return train_env, make_parallel_env_id(env_id, {**env_kwargs, **eval_env_kwargs}, n_eval_envs, seed + 10_000)
 
     from sb3_coolman.envs import BattleVecMonitor, make_battle_vec_env
 
     train_env = make_run_monitor(make_battle_vec_env(n_envs=n_envs, seed=seed, monitor=False, **env_kwargs), log_path,
-                                     start_steps)
-    eval_kwargs = {**env_kwargs, "respawn": eval_respawn}
-    # one battle copy: SB3's evaluate_policy then hands predict() exactly one team, which is what group models (DGN)
-    # need, and its per-slot episode count is the number of battles
-    eval_env = make_battle_vec_env(n_envs=1, seed=seed + 10_000, monitor=False, **eval_kwargs)
+                                 start_steps)
+    eval_kwargs = {**env_kwargs, "respawn": False, **eval_env_kwargs}
+    # one battle copy by default: SB3's evaluate_policy then hands predict() exactly one team, which is what group
+    # models (DGN) need, and its per-slot episode count is the number of battles
+    eval_env = make_battle_vec_env(n_envs=n_eval_envs, seed=seed + 10_000, monitor=False, **eval_kwargs)
     eval_env = BattleVecMonitor(eval_env)
     return train_env, eval_env
 
@@ -161,15 +179,16 @@ def resume_arguments(parser: argparse.ArgumentParser, argv: Optional[list[str]],
     """
     if not is_run_folder(folder):
         raise FileNotFoundError(f"{folder} is not a run folder of examples/train.py (it has no args.yml and config.yml).")
-    with open(folder / "args.yml") as file:
+    settings = run_settings_folder(folder)  # <run>/<env id>/, or the run folder itself for older runs
+    with open(settings / "args.yml") as file:
         try:
             stored = yaml.safe_load(file) or {}
         except yaml.YAMLError as error:
-            raise ValueError(f"{folder / 'args.yml'} is not valid YAML: {yaml_error_summary(error)}.") from None
+            raise ValueError(f"{settings / 'args.yml'} is not valid YAML: {yaml_error_summary(error)}.") from None
     dests = {action.dest for action in parser._actions}
     stored = {key: value for key, value in stored.items() if key in dests}
     # the run's entry as it was used (overrides already merged in); -n defaults to the run's total
-    stored.update(conf_file=str(folder / "config.yml"), hyperparams={}, env_kwargs={}, n_timesteps=None,
+    stored.update(conf_file=str(settings / "config.yml"), hyperparams={}, env_kwargs={}, n_timesteps=None,
                   trained_agent="", resume=str(folder), log_folder=str(folder.parent.parent))
     given = parser.parse_args(argv)
     if given.algo is not None and stored.get("algo") not in (None, given.algo):
@@ -266,7 +285,9 @@ def make_callbacks(args: argparse.Namespace, log_path: Path, eval_env: Any, n_sl
                 verbose=args.verbose,
             )
         )
-    if args.tensorboard_log and start_steps > 0:
+    if args.tensorboard_log and (start_steps > 0 or tensorboard_folder_has_events(args, log_path)):
+        # a resumed run hides the points logged after its checkpoint; a new run whose number (and so TensorBoard
+        # folder) was used before, by a run folder since deleted, hides that run's points
         callbacks.append(TensorBoardPurge(start_steps))
     return callbacks
 
@@ -290,14 +311,12 @@ def load_replay_buffer(model: Any, trained_agent: Path) -> None:
         print(f"No replay buffer beside {trained_agent.name} (train with --save-replay-buffer): continuing with an empty one")
 
 
-def train(parser: argparse.ArgumentParser, args: argparse.Namespace) -> Path:
+def check_arguments(parser: argparse.ArgumentParser, args: argparse.Namespace) -> None:
     """
-    Run one training as the parsed command line asks (``examples/quickstart.py`` calls this with its own defaults).
+    Refuse bad arguments with ``parser.error`` (exit status 2 and the usage).
 
-    :param parser: the parser of :func:`build_parser` (bad arguments end in ``parser.error``).
-    :param args: the parsed arguments (``args.resume``: continue that run folder, see :func:`resume_arguments`).
-    :return: the run folder.
-    :raises sb3_coolman.zoo.RunInterrupted: after saving, when SIGINT or SIGTERM stopped the run.
+    :param parser: the parser of :func:`build_parser`.
+    :param args: the parsed arguments.
     """
     if args.algo is None:
         parser.error("the following argument is required: --algo (or --resume RUN_FOLDER)")
@@ -307,6 +326,79 @@ def train(parser: argparse.ArgumentParser, args: argparse.Namespace) -> Path:
         parser.error(f"unknown env id {args.env!r}; choose one of {train_env_ids()}")
     if args.eval_episodes < 1:
         parser.error("--eval-episodes must be at least 1")
+    if args.n_eval_envs < 1:
+        parser.error("--n-eval-envs must be at least 1")
+    if args.eval_episodes % args.n_eval_envs:
+        parser.error(f"--eval-episodes ({args.eval_episodes}) must be a multiple of --n-eval-envs ({args.n_eval_envs}), "
+                     "so that every evaluation copy plays the same number of episodes")
+    if args.algo == "dgn" and args.n_eval_envs > 1:
+        parser.error("dgn communicates within one team at execution: evaluate it with --n-eval-envs 1")
+
+
+def eval_arguments(parser: argparse.ArgumentParser, args: argparse.Namespace) -> dict[str, Any]:
+    """
+    The evaluation env's arguments over the training env's: ``--eval-env-kwargs``, with ``--eval-respawn`` as a
+    shortcut for ``respawn:True``.
+
+    :param parser: the parser (a contradiction ends in ``parser.error``).
+    :param args: the arguments.
+    :return: the arguments.
+    """
+    eval_env_kwargs = dict(getattr(args, "eval_env_kwargs", None) or {})
+    if args.eval_respawn:
+        if eval_env_kwargs.get("respawn", True) is not True:
+            parser.error("--eval-respawn contradicts --eval-env-kwargs respawn:False")
+        eval_env_kwargs["respawn"] = True
+    return eval_env_kwargs
+
+
+def tensorboard_folder(args: argparse.Namespace, log_path: Path, algo_class: type) -> Path:
+    """
+    The run's TensorBoard folder, RL Zoo's layout ``<-tb>/<env id>/<algo name>_<run number>``
+    (:func:`sb3_coolman.zoo.runs.tensorboard_run_folder`); a resumed run keeps writing into its folder. A run started
+    before this layout (``<-tb>/<algo>_<env id>_<run>_1``) keeps its old folder.
+
+    :param args: the arguments (``tensorboard_log``, ``env``, ``algo``).
+    :param log_path: the run folder.
+    :param algo_class: the algorithm class.
+    :return: the folder.
+    """
+    folder = tensorboard_run_folder(args.tensorboard_log, args.env, algo_class, run_id_of_folder(log_path))
+    older = Path(args.tensorboard_log) / f"{args.algo}_{log_path.name}_1"
+    return older if getattr(args, "resume", None) and older.is_dir() and not folder.is_dir() else folder
+
+
+def tensorboard_folder_has_events(args: argparse.Namespace, log_path: Path) -> bool:
+    """:return: whether the run's TensorBoard folder holds event files already (see :func:`tensorboard_folder`)."""
+    folder = tensorboard_folder(args, log_path, get_algo_class(args.algo))
+    return folder.is_dir() and any(folder.glob("events.out.tfevents.*"))
+
+
+def set_tensorboard_logger(model: Any, folder: Path, verbose: int) -> None:
+    """
+    Give the model SB3's logger with TensorBoard output in ``folder`` (and stdout when ``verbose >= 1``, as SB3's
+    own ``configure_logger``), so that the run's TensorBoard folder is numbered as its run folder.
+
+    :param model: the model.
+    :param folder: the TensorBoard folder.
+    :param verbose: the model's verbosity.
+    """
+    from stable_baselines3.common.logger import configure
+
+    model.set_logger(configure(str(folder), ["stdout", "tensorboard"] if verbose >= 1 else ["tensorboard"]))
+
+
+def train(parser: argparse.ArgumentParser, args: argparse.Namespace) -> Path:
+    """
+    Run one training as the parsed command line asks (``examples/quickstart.py`` calls this with its own defaults).
+
+    :param parser: the parser of :func:`build_parser` (bad arguments end in ``parser.error``).
+    :param args: the parsed arguments (``args.resume``: continue that run folder, see :func:`resume_arguments`).
+    :return: the run folder.
+    :raises sb3_coolman.zoo.RunInterrupted: after saving, when SIGINT or SIGTERM stopped the run.
+    """
+    check_arguments(parser, args)
+    eval_env_kwargs = eval_arguments(parser, args)
     if args.n_timesteps is not None and args.n_timesteps <= 0:
         parser.error(f"-n/--n-timesteps must be positive, got {args.n_timesteps} (leave it out for the file's budget)")
     algo_class = get_algo_class(args.algo)
@@ -345,7 +437,7 @@ def train(parser: argparse.ArgumentParser, args: argparse.Namespace) -> Path:
         print(f"Run folder: {log_path}  (hyperparameters from {source}, seed {seed})")
     else:
         log_path = resume_folder
-        with open(log_path / "args.yml") as file:
+        with open(run_settings_folder(log_path, args.env) / "args.yml") as file:
             cli_args = yaml.safe_load(file) or {}
         cli_args["resumes"] = [*cli_args.get("resumes", []), {
             "from": trained_agent.name, "agent_steps": start_steps, "n_timesteps": n_timesteps,
@@ -356,10 +448,10 @@ def train(parser: argparse.ArgumentParser, args: argparse.Namespace) -> Path:
     run_seed = seed if start_steps == 0 else (seed + start_steps) % (2**31 - 1)
 
     try:
-        train_env, eval_env = make_envs(env_kwargs, settings["n_envs"], run_seed, log_path, args.eval_respawn, start_steps,
-                                        args.env)
+        train_env, eval_env = make_envs(env_kwargs, settings["n_envs"], run_seed, log_path, eval_env_kwargs, start_steps,
+                                        args.env, args.n_eval_envs)
         n_slots = train_env.num_envs
-        slots_per_episode = eval_env.num_envs  # one copy: the slots that one battle (episode) ends
+        slots_per_episode = eval_env.num_envs // args.n_eval_envs  # the slots that one battle (episode) of a copy ends
 
         from stable_baselines3.common.utils import set_random_seed
 
@@ -370,7 +462,9 @@ def train(parser: argparse.ArgumentParser, args: argparse.Namespace) -> Path:
         th.set_num_threads(args.num_threads if args.num_threads > 0 else os.cpu_count() or 1)
         callbacks = make_callbacks(args, log_path, eval_env, n_slots, slots_per_episode, start_steps)
 
-        common = dict(seed=run_seed, tensorboard_log=args.tensorboard_log or None, verbose=args.verbose, device=args.device)
+        # RL Zoo's tensorboard_log: <DIR>/<env id> (the run's own folder in it is set with the logger below)
+        tensorboard_log = str(Path(args.tensorboard_log) / args.env) if args.tensorboard_log else None
+        common = dict(seed=run_seed, tensorboard_log=tensorboard_log, verbose=args.verbose, device=args.device)
         if trained_agent is not None:
             # As RL Zoo: the stored policy_kwargs define the network; the other hyperparameters of the file apply
             load_kwargs = {key: value for key, value in algo_kwargs.items() if key != "policy_kwargs"}
@@ -379,6 +473,8 @@ def train(parser: argparse.ArgumentParser, args: argparse.Namespace) -> Path:
             print(f"Continuing {trained_agent} from {model.num_timesteps} agent-steps")
         else:
             model = algo_class(settings["policy"], train_env, **common, **algo_kwargs)
+        if args.tensorboard_log:
+            set_tensorboard_logger(model, tensorboard_folder(args, log_path, algo_class), args.verbose)
     except BaseException:
         # the run failed before training started (a bad battle argument, a bad hyperparameter for the algorithm):
         # leave no half-made run folder behind (a resumed run's folder is left as it was)
@@ -399,8 +495,7 @@ def train(parser: argparse.ArgumentParser, args: argparse.Namespace) -> Path:
                 callback=[StopOnSignalCallback(stop), *callbacks],
                 progress_bar=progress_bar,
                 reset_num_timesteps=trained_agent is None,
-                # the algorithm in the name: runs of several algorithms may share one TensorBoard folder
-                tb_log_name=f"{args.algo}_{log_path.name}",
+                **({"log_interval": args.log_interval} if args.log_interval > -1 else {}),
             )
         except KeyboardInterrupt:
             interrupted = stop.requested or "SIGINT"

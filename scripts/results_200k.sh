@@ -32,7 +32,8 @@ train_one() {
   if [ -f "$folder/done" ]; then echo "[$name] done already"; return 0; fi
   mkdir -p "$folder"
   start=$(date +%s)
-  if ls "$folder/$algo"/battle-8v8_1/args.yml >/dev/null 2>&1; then
+  # args.yml is in <run>/battle-8v8/ (RL Zoo's place), or at the top of runs written before
+  if [ -f "$folder/$algo/battle-8v8_1/battle-8v8/args.yml" ] || [ -f "$folder/$algo/battle-8v8_1/args.yml" ]; then
     # shellcheck disable=SC2086
     "$PY" "$repo_root/examples/train.py" --resume "$folder/$algo/battle-8v8_1" > "$folder/train.log" 2>&1
   else

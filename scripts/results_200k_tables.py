@@ -16,6 +16,8 @@ from typing import Any, Optional
 import numpy as np
 from scipy import stats
 
+from sb3_coolman.zoo.runs import SETTINGS_FILES, run_settings_folder
+
 #: (label in the tables, run names) of every group, in the order of the tables
 GROUPS = {
     "CoolMAN": ["coolman_s0", "coolman_s1"],
@@ -92,9 +94,12 @@ def main() -> None:
         for source in (runs / name).glob("*/battle-8v8_*"):
             target = out / name
             target.mkdir(parents=True, exist_ok=True)
-            for small in ("config.yml", "args.yml", "monitor.csv", "evaluations.npz"):
+            for small in ("monitor.csv", "evaluations.npz"):
                 if (source / small).is_file():
                     shutil.copy2(source / small, target / small)
+            for small in SETTINGS_FILES:  # in <run>/battle-8v8/, or at the top of older runs
+                if (run_settings_folder(source) / small).is_file():
+                    shutil.copy2(run_settings_folder(source) / small, target / small)
         for small in ("evaluation.csv", "wall_seconds"):
             if (runs / name / small).is_file():
                 shutil.copy2(runs / name / small, out / name / small)

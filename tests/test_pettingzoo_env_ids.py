@@ -55,7 +55,7 @@ def test_train_script_runs_on_pettingzoo_env_ids(tmp_path, algo, env_id):
         "batch_size:6" if env_id == "simple-spread-n3" else "batch_size:12",
     ])
     assert zoo.get_algo_class(algo).load(folder / f"{env_id}.zip", device="cpu").num_timesteps >= 96
-    entry = yaml.safe_load((folder / "config.yml").read_text())[env_id]
+    entry = yaml.safe_load((folder / env_id / "config.yml").read_text())[env_id]
     assert entry["env_kwargs"]["max_cycles"] == 8
     monitor = zoo.read_monitor_csv(folder / "monitor.csv")
     assert set(monitor["l"]) == {8.0}

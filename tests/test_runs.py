@@ -88,9 +88,9 @@ def test_resume_after_kill_9_continues_the_run_in_its_folder(tmp_path):
     # the evaluation grid goes on from the run's start, the ones after the checkpoint replaced
     np.testing.assert_array_equal(np.load(folder / "evaluations.npz")["timesteps"], [32, 64, 96, 128, 160])
     check_one_continuous_run(folder, 160)
-    args = yaml.safe_load((folder / "args.yml").read_text())
+    args = yaml.safe_load((folder / "battle-8v8" / "args.yml").read_text())
     assert args["seed"] == 3 and args["resumes"][0]["from"] == "rl_model_64_steps.zip"
-    assert yaml.safe_load((folder / "config.yml").read_text())["battle-8v8"]["n_timesteps"] == 160
+    assert yaml.safe_load((folder / "battle-8v8" / "config.yml").read_text())["battle-8v8"]["n_timesteps"] == 160
 
     # a run at its total has nothing to do; -i with an older model of the run is refused, the latest continues it
     assert "nothing to do" in run_script("train.py", "--resume", str(folder), cwd=tmp_path).stdout

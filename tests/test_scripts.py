@@ -82,11 +82,11 @@ def runs(tmp_path_factory) -> dict:
 def test_train_writes_the_run_folder(runs, algo):
     folder = runs["folders"][algo]
     # the config used, loadable as a hyperparameter file, with the overrides and the battle it ran on
-    config = yaml.safe_load((folder / "config.yml").read_text())
+    config = yaml.safe_load((folder / "battle-8v8" / "config.yml").read_text())
     entry = config["battle-8v8"]
     assert entry["n_timesteps"] == N_TIMESTEPS and entry["n_envs"] == 1
     assert entry["env_kwargs"] == TINY_ENV_KWARGS
-    assert yaml.safe_load((folder / "args.yml").read_text())["seed"] == 3
+    assert yaml.safe_load((folder / "battle-8v8" / "args.yml").read_text())["seed"] == 3
     # monitor: one row per agent episode, 16-step battles
     monitor = zoo.read_monitor_csv(folder / "monitor.csv")
     assert {"r", "l", "t"} <= set(monitor)
@@ -113,7 +113,7 @@ def test_train_resumes_with_the_step_count_and_takes_its_own_config(runs, tmp_pa
     model = tmp_path / "model.zip"
     model.write_bytes((first / "battle-8v8.zip").read_bytes())
     run_script(
-        "train.py", "--algo", "coolman_ppo", "--env", "battle-8v8", "-conf", str(first / "config.yml"),
+        "train.py", "--algo", "coolman_ppo", "--env", "battle-8v8", "-conf", str(first / "battle-8v8" / "config.yml"),
         "-i", str(model), "-n", "64", "--eval-freq", str(EVAL_FREQ), "--eval-episodes", "1",
         "--save-freq", "-1", "-f", str(tmp_path / "logs"), "--no-progress", "--verbose", "0", "--num-threads", "1",
         cwd=tmp_path,
@@ -123,7 +123,7 @@ def test_train_resumes_with_the_step_count_and_takes_its_own_config(runs, tmp_pa
     assert model.num_timesteps == N_TIMESTEPS + 64
     timesteps = np.load(resumed / "evaluations.npz")["timesteps"]
     np.testing.assert_array_equal(timesteps, [N_TIMESTEPS + EVAL_FREQ, N_TIMESTEPS + 2 * EVAL_FREQ])
-    entry = yaml.safe_load((resumed / "config.yml").read_text())["battle-8v8"]
+    entry = yaml.safe_load((resumed / "battle-8v8" / "config.yml").read_text())["battle-8v8"]
     assert entry["env_kwargs"] == TINY_ENV_KWARGS and entry["n_steps"] == 16
 
 
@@ -311,10 +311,10 @@ def test_quickstart_end_to_end(tmp_path):
     # the bundled DQN team when it is shipped; the scripted team, with a note, only when it is missing
     if quickstart.bundled_dqn_checkpoint() is not None:
         assert "Opponent: the bundled frozen DQN team" in result.stdout
-        assert yaml.safe_load((run / "config.yml").read_text())["battle-8v8"]["env_kwargs"]["opponent"] == "dqn"
+        assert zoo.read_run_config(run)["env_kwargs"]["opponent"] == "dqn"
     else:
         assert "NOTE: the bundled DQN opponent checkpoint is missing" in result.stdout
-        assert yaml.safe_load((run / "config.yml").read_text())["battle-8v8"]["env_kwargs"]["opponent"] == "scripted"
+        assert zoo.read_run_config(run)["env_kwargs"]["opponent"] == "scripted"
     for name in ("battle-8v8.zip", "evaluation.csv", "evaluation.md", "learning_curve.png", "battle.gif"):
         assert (run / name).is_file(), name
         assert str(run / name) in result.stdout, name

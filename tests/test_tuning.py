@@ -529,7 +529,7 @@ def test_best_yaml_trains_with_examples_train_py(real_study, tmp_path):
     assert process.returncode == 0, process.stdout + process.stderr
     run_folder = tmp_path / "logs" / "coolman_ppo" / "battle-8v8_1"
     assert (run_folder / "battle-8v8.zip").is_file()
-    used = yaml.safe_load((run_folder / "config.yml").read_text())["battle-8v8"]
+    used = yaml.safe_load((run_folder / "battle-8v8" / "config.yml").read_text())["battle-8v8"]
     tuned = yaml.safe_load(conf.read_text())["battle-8v8"]
     for key in ("learning_rate", "clip_range", "policy_kwargs"):
         assert used[key] == tuned[key], key

@@ -1,4 +1,4 @@
-# CoolmanPPO hyperparameters, in RL Baselines3 Zoo's format: one entry per env id (sb3_coolman/zoo.py, ENV_IDS).
+# CoolmanPPO hyperparameters, in RL Baselines3 Zoo's format: one entry per env id (sb3_coolman/zoo/envs.py, ENV_IDS).
 #
 # Units: n_timesteps counts learner agent-steps (samples); n_steps is steps per vec-env slot and rollout, so one
 # rollout holds n_steps * n_envs * n_agents samples; batch_size counts samples and must be a multiple of n_agents
@@ -30,7 +30,7 @@ battle-8v8:
 
 battle-8v8-paper:
   # Table 3 as written; every line the paper does not give is marked "ours" (or SB3's default, named).
-  # The env id itself is Table 2 as written: attack_opponent_reward 0 (sb3_coolman/zoo.py, ENV_IDS).
+  # The env id itself is Table 2 as written: attack_opponent_reward 0 (sb3_coolman/zoo/envs.py, ENV_IDS).
   n_envs: 4                       # ours (the paper does not say how many battles run at once)
   n_timesteps: !!float 16e6       # the paper's 4000 episodes x 500 steps x 8 agents
   policy: CnnPolicy               # Table 3: 3 CNN layers, encoder units (512, 128)

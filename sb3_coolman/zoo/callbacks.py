@@ -188,7 +188,10 @@ class RunEvalCallback(EvalCallback):
 class TensorBoardPurge(BaseCallback):
     """
     For a resumed run: at the start of training, reopen the TensorBoard writer with ``purge_step`` so that TensorBoard
-    hides the points logged after the checkpoint (after a ``kill -9``) and the curve goes on without a zigzag.
+    hides the points logged after the checkpoint (after a ``kill -9``) and the curve goes on without a zigzag; the
+    points up to the checkpoint's step count stay (the continuation logs its first point after it). With
+    ``start_steps=0`` (a new run in a TensorBoard folder that a deleted run of the same number wrote), it hides that
+    run's points.
 
     :param start_steps: the checkpoint's step count.
     """
@@ -206,7 +209,7 @@ class TensorBoardPurge(BaseCallback):
 
                 log_dir = output.writer.log_dir
                 output.writer.close()
-                output.writer = SummaryWriter(log_dir=log_dir, purge_step=self.start_steps)
+                output.writer = SummaryWriter(log_dir=log_dir, purge_step=self.start_steps + 1)
 
     def _on_step(self) -> bool:
         return True

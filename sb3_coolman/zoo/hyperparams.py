@@ -147,10 +147,11 @@ def import_object(path: str, what: str) -> Any:
 
 def read_hyperparams_file(path: Union[str, Path]) -> dict[str, Any]:
     """
-    Read a hyperparameter file: a YAML file, or (as RL Zoo's ``-conf``) an importable Python module with a dict
-    named ``hyperparams``; either way keyed by env id.
+    Read a hyperparameter file, keyed by env id, in one of RL Zoo's three forms (``-conf``): a YAML file, a Python
+    file (``.py``, run as a script) that defines a dict named ``hyperparams``, or the dotted name of an importable
+    module with such a dict.
 
-    :param path: a ``.yml``/``.yaml`` path or a dotted module name.
+    :param path: a ``.yml``/``.yaml`` or ``.py`` path, or a dotted module name.
     :return: the mapping env id -> hyperparameters.
     """
     path_str = str(path)
@@ -162,12 +163,14 @@ def read_hyperparams_file(path: Union[str, Path]) -> dict[str, Any]:
                 data = yaml.safe_load(file)
             except yaml.YAMLError as error:
                 raise ValueError(f"{path_str} is not valid YAML: {yaml_error_summary(error)}.") from None
+    elif path_str.endswith(".py"):
+        data = read_python_hyperparams(path_str)
     else:
         try:
             module = importlib.import_module(path_str)
         except ImportError:
             raise ValueError(
-                f"{path_str!r} is neither a .yml/.yaml file nor an importable module with a `hyperparams` dict."
+                f"{path_str!r} is neither a .yml/.yaml/.py file nor an importable module with a `hyperparams` dict."
             ) from None
         data = getattr(module, "hyperparams", None)
     if data is None:
@@ -176,6 +179,28 @@ def read_hyperparams_file(path: Union[str, Path]) -> dict[str, Any]:
         raise ValueError(f"{path_str}: expected a mapping keyed by env id, got {type(data).__name__}.")
     return data
 
+
+def read_python_hyperparams(path: Union[str, Path]) -> Any:
+    """
+    The ``hyperparams`` of a Python hyperparameter file, as rl_zoo3 reads a ``-conf x.py``: the file is run as a
+    script (its values may be any Python object: classes in ``policy_kwargs``, schedules as callables).
+
+    :param path: the ``.py`` file.
+    :return: its ``hyperparams`` value.
+    :raises FileNotFoundError: when there is no such file.
+    :raises ValueError: when running it fails or it defines no ``hyperparams``.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"No hyperparameter file at {path}.")
+    namespace: dict[str, Any] = {"__file__": str(path), "__name__": f"hyperparams_{path.stem}"}
+    try:
+        exec(compile(path.read_text(), str(path), "exec"), namespace)  # the user's own file, as rl_zoo3 runs it
+    except Exception as error:
+        raise ValueError(f"{path}: running it failed ({type(error).__name__}: {error}).") from None
+    if "hyperparams" not in namespace:
+        raise ValueError(f"{path} defines no `hyperparams` dict (keyed by env id).")
+    return namespace["hyperparams"]
 
 
 def yaml_error_summary(error: "yaml.YAMLError") -> str:

@@ -5,6 +5,7 @@ Run folders, RL Zoo's layout: ``<log folder>/<algo>/<env id>_<run>/`` holds one 
 ``args.yml`` (the command line).
 """
 
+import inspect
 import os
 import re
 from pathlib import Path
@@ -16,6 +17,46 @@ from stable_baselines3.common.base_class import BaseAlgorithm
 
 from sb3_coolman.zoo.hyperparams import to_yaml_value
 from sb3_coolman.zoo.models import model_steps, save_model_atomically, save_replay_buffer_atomically
+
+
+def run_id_of_folder(folder: Union[str, Path]) -> int:
+    """
+    :param folder: a run folder ``<env id>_<run>``.
+    :return: its run number.
+    :raises ValueError: when the name does not end in ``_<number>``.
+    """
+    name = Path(folder).name
+    run_id = name.rsplit("_", 1)[-1]
+    if "_" not in name or not run_id.isdigit():
+        raise ValueError(f"{folder} is not a run folder <env id>_<run number>.")
+    return int(run_id)
+
+
+def tensorboard_run_name(algo_class: type) -> str:
+    """
+    :param algo_class: the algorithm class.
+    :return: the name SB3 gives its TensorBoard runs, the default ``tb_log_name`` of its ``learn`` (what RL Zoo's runs
+        get): ``PPO``, ``CoolmanPPO``, ``DQN`` (``BattleDQN`` keeps SB3's ``learn``), ``DGN``; the class name when
+        ``learn`` has none.
+    """
+    parameter = inspect.signature(algo_class.learn).parameters.get("tb_log_name")
+    if parameter is not None and isinstance(parameter.default, str):
+        return parameter.default
+    return algo_class.__name__
+
+
+def tensorboard_run_folder(tensorboard_log: Union[str, Path], env_id: str, algo_class: type, run_id: int) -> Path:
+    """
+    The TensorBoard folder of a run, RL Zoo's layout: ``<tensorboard log>/<env id>/<algo name>_<run>``, numbered as
+    the run folder (so ``--resume`` goes on writing into it).
+
+    :param tensorboard_log: the ``-tb`` folder.
+    :param env_id: the env id.
+    :param algo_class: the algorithm class (names the run, see :func:`tensorboard_run_name`).
+    :param run_id: the run folder's number.
+    :return: the folder.
+    """
+    return Path(tensorboard_log) / env_id / f"{tensorboard_run_name(algo_class)}_{int(run_id)}"
 
 
 def get_latest_run_id(algo_folder: Union[str, Path], env_id: str) -> int:
@@ -123,21 +164,48 @@ def find_model_in_run(
 
 
 
+#: The files that hold a run's settings: the hyperparameters used and the command line.
+SETTINGS_FILES = ("config.yml", "args.yml")
+
+
+def run_settings_folder(folder: Union[str, Path], env_id: Optional[str] = None) -> Path:
+    """
+    Where a run folder keeps ``config.yml`` and ``args.yml``: ``<run>/<env id>/``, RL Zoo's place (where rl_zoo3's
+    ``get_saved_hyperparams`` and ``enjoy`` look for them), or the run folder itself for runs written before the
+    project followed it.
+
+    :param folder: the run folder.
+    :param env_id: the env id (default: read from the folder's name ``<env id>_<run>``).
+    :return: the folder holding the files; for a run that has none yet, ``<run>/<env id>/`` (where new runs write them).
+    """
+    folder = Path(folder)
+    candidates = [folder / env_id] if env_id else []
+    candidates.append(folder / folder.name.rsplit("_", 1)[0])
+    for candidate in candidates:
+        if (candidate / "config.yml").is_file():
+            return candidate
+    if (folder / "config.yml").is_file():
+        return folder
+    found = sorted(child for child in folder.iterdir() if (child / "config.yml").is_file()) if folder.is_dir() else []
+    return found[0] if len(found) == 1 else candidates[0]
+
+
 def read_run_config(folder: Union[str, Path]) -> dict[str, Any]:
     """
-    The ``config.yml`` and ``args.yml`` of a run folder, merged: ``hyperparams`` (the entry used), ``env_kwargs`` (the
-    battle keyword arguments used), and the command-line arguments (``algo``, ``env``, ``seed``, ...).
+    The ``config.yml`` and ``args.yml`` of a run folder (in either layout, see :func:`run_settings_folder`), merged:
+    ``hyperparams`` (the entry used), ``env_kwargs`` (the battle keyword arguments used), and the command-line
+    arguments (``algo``, ``env``, ``seed``, ...).
 
     :param folder: the run folder.
     :return: the merged mapping (empty when the run has no config files).
     """
-    folder = Path(folder)
+    settings = run_settings_folder(folder)
     result: dict[str, Any] = {}
-    args_path = folder / "args.yml"
+    args_path = settings / "args.yml"
     if args_path.is_file():
         with open(args_path) as file:
             result.update(yaml.safe_load(file) or {})
-    config_path = folder / "config.yml"
+    config_path = settings / "config.yml"
     if config_path.is_file():
         with open(config_path) as file:
             config = yaml.safe_load(file) or {}
@@ -148,23 +216,25 @@ def read_run_config(folder: Union[str, Path]) -> dict[str, Any]:
     return result
 
 
-
-def save_run_config(folder: Union[str, Path], env_id: str, hyperparams: dict[str, Any], args: dict[str, Any]) -> None:
+def save_run_config(folder: Union[str, Path], env_id: str, hyperparams: dict[str, Any], args: dict[str, Any]) -> Path:
     """
     Write ``config.yml`` (the hyperparameter entry used, keyed by env id, so the file can be passed back to ``-conf``)
-    and ``args.yml`` (the command-line arguments).
+    and ``args.yml`` (the command-line arguments) into ``<run>/<env id>/`` (RL Zoo's place), or over the files of a
+    run written in the older layout (see :func:`run_settings_folder`).
 
     :param folder: the run folder.
     :param env_id: the env id.
     :param hyperparams: the entry used (raw strings such as ``lin_3e-4`` kept as they were given).
     :param args: the command-line arguments.
+    :return: the folder the files were written to.
     """
-    folder = Path(folder)
-    with open(folder / "config.yml", "w") as file:
+    settings = run_settings_folder(folder, env_id)
+    settings.mkdir(parents=True, exist_ok=True)
+    with open(settings / "config.yml", "w") as file:
         yaml.safe_dump({env_id: to_yaml_value(hyperparams)}, file, sort_keys=False)
-    with open(folder / "args.yml", "w") as file:
+    with open(settings / "args.yml", "w") as file:
         yaml.safe_dump(to_yaml_value(args), file, sort_keys=False)
-
+    return settings
 
 
 def read_monitor_csv(path: Union[str, Path]) -> dict[str, list[float]]:
@@ -311,9 +381,12 @@ def truncate_monitor(path: Union[str, Path], steps: int) -> tuple[int, float]:
 
 
 def is_run_folder(folder: Union[str, Path]) -> bool:
-    """:param folder: a folder. :return: whether ``examples/train.py`` wrote it (it has ``args.yml`` and ``config.yml``)."""
-    folder = Path(folder)
-    return (folder / "args.yml").is_file() and (folder / "config.yml").is_file()
+    """
+    :param folder: a folder.
+    :return: whether ``examples/train.py`` wrote it (it has ``args.yml`` and ``config.yml``, in either layout).
+    """
+    settings = run_settings_folder(folder)
+    return all((settings / name).is_file() for name in SETTINGS_FILES)
 
 
 
