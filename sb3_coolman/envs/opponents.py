@@ -26,6 +26,8 @@ any object with the small :class:`Opponent` interface:
 - ``"dqn"``: the project's frozen DQN checkpoint (the paper's "pre-trained DQN" enemy), from the module
   ``sb3_coolman.envs.dqn_opponent`` (imported at first use, see ``DQN_OPPONENT_FACTORY``). Without that module
   (before issue 5 ships it) this raises a ``ValueError`` that says so;
+- ``"coolman"``: the shipped CoolMAN actor (:func:`sb3_coolman.pretrained.make_coolman_opponent`, imported at first
+  use; a ``ValueError`` saying how it is produced while it is not shipped yet);
 - a path to a model saved by Stable-Baselines3 (``model.save(path)``), or a loaded SB3 model or policy
   (:class:`PolicyOpponent`; its spaces must match the environment's);
 - any :class:`Opponent` instance;
@@ -316,11 +318,16 @@ def load_policy(path: Union[str, os.PathLike], algo: Optional[type] = None, devi
 #: Where ``"dqn"`` comes from: the module of the frozen DQN checkpoint (issue 5), imported when first asked for; on
 #: import it registers its factory (``register_opponent("dqn", ..., overwrite=True)``), or it defines this function.
 DQN_OPPONENT_FACTORY = "sb3_coolman.envs.dqn_opponent:make_dqn_opponent"
+#: Where ``"coolman"`` comes from: the shipped CoolMAN actor (``sb3_coolman.pretrained``, issue 15), mirrored into the
+#: red frame it was trained in; ``make_opponent("coolman", name="coolman-battle-14v14")`` picks the 14-agent one. Until
+#: the actor is shipped, building it raises a ``ValueError`` that says how it is produced.
+COOLMAN_OPPONENT_FACTORY = "sb3_coolman.pretrained:make_coolman_opponent"
 
 OPPONENT_REGISTRY: Dict[str, Union[Callable[..., Opponent], str]] = {
     "random": RandomOpponent,
     "scripted": ScriptedOpponent,
     "dqn": DQN_OPPONENT_FACTORY,
+    "coolman": COOLMAN_OPPONENT_FACTORY,
 }
 
 
@@ -357,7 +364,8 @@ def register_opponent(name: str, factory: Union[Callable[..., Opponent], str], o
     :param name: the spec string.
     :param factory: a callable returning an :class:`Opponent`, or ``"package.module:function"`` naming one (imported
         at first use, so registering costs nothing; the module may also register a callable itself when imported).
-    :param overwrite: replace an existing entry (``"random"``, ``"scripted"``, ``"dqn"`` exist from the start).
+    :param overwrite: replace an existing entry (``"random"``, ``"scripted"``, ``"dqn"``, ``"coolman"`` exist from the
+        start).
     """
     if not isinstance(name, str) or not name:
         raise ValueError(f"An opponent name must be a non-empty string, got {name!r}.")
