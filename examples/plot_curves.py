@@ -37,6 +37,9 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--env", default="battle-8v8", help="env id of the runs")
     parser.add_argument("--algos", nargs="+", default=None, help=f"algorithms (default: all of {sorted(zoo.ALGOS)})")
     parser.add_argument("--runs", nargs="+", default=None, help="run folders to plot (instead of -f/--env/--algos)")
+    parser.add_argument("--labels", nargs="+", default=None,
+                        help="group label of each of --runs (runs with the same label are one group's seeds), instead of "
+                             "--by (e.g. two presets of one algorithm)")
     parser.add_argument("--by", choices=("algo", "k"), default="algo", help="group runs by algorithm or by CoolMAN's K")
     parser.add_argument("--source", choices=("monitor", "eval"), default="monitor", help="training episodes or evaluations")
     parser.add_argument("--x-axis", choices=("steps", "episodes"), default="steps", help="agent-steps or battles")
@@ -217,6 +220,9 @@ def main(argv: Optional[list[str]] = None) -> Path:
     if args.window < 1 or args.n_points < 2:
         parser.error("--window must be at least 1 and --n-points at least 2")
     runs = [Path(run) for run in args.runs] if args.runs else find_runs(Path(args.log_folder), args.env, args.algos)
+    if args.labels is not None and (args.runs is None or len(args.labels) != len(args.runs)):
+        parser.error(f"--labels needs --runs and one label per run folder ({len(args.runs or [])}), got {len(args.labels)}")
+    labels = dict(zip(map(str, runs), args.labels)) if args.labels else {}
     missing = [str(run) for run in runs if not run.is_dir()]
     if missing:
         raise FileNotFoundError(f"No run folder {missing}.")
@@ -228,13 +234,13 @@ def main(argv: Optional[list[str]] = None) -> Path:
     for run in runs:
         try:
             info = run_info(run)
-            if args.by == "k" and info["algo"] != "coolman_ppo":
+            if args.by == "k" and info["algo"] != "coolman_ppo" and str(run) not in labels:
                 continue
             curve = load_curve(run, args.source, args.x_axis, args.window)
         except (ValueError, FileNotFoundError) as error:
             print(f"WARNING: skipped {run}: {error}", file=sys.stderr)
             continue
-        group = f"CoolMAN K={info['k_neighbors']}" if args.by == "k" else info["algo"]
+        group = labels.get(str(run)) or (f"CoolMAN K={info['k_neighbors']}" if args.by == "k" else info["algo"])
         seed = info["seed"] if info["seed"] is not None else str(run)
         seeds.setdefault(group, {}).setdefault(seed, []).append(curve)
     if not seeds:

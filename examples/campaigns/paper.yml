@@ -1,0 +1,85 @@
+# The paper's results, measured (issue 15): Table 4, Figure 3a/3b and Table 1, three seeds each.
+#   python examples/campaign.py examples/campaigns/paper.yml --dry-run     # the plan
+#   python examples/campaign.py examples/campaigns/paper.yml --git-commit  # run (resumable; two trainings at a time)
+# Run ids are <entry>_s<seed>; runs live in ~/coolman_runs/paper, small outputs go to docs/results/campaign/paper/.
+name: paper
+description: >-
+  Table 4 and Figure 3a (CoolMAN preset, tuned preset, PPO, DGN, DQN), Figure 3b (CoolMAN K = 2, 3, 4), Table 1
+  (models deployed to 14 ... 1000 agents, and a 14 v 14 model with K = 4); 2M agent-steps per 8 v 8 run.
+
+defaults:
+  env: battle-8v8                 # Table 2's battle: 8 v 8 on 12 x 12 against the shipped DQN team
+  seeds: [0, 1, 2]
+  n_timesteps: 2000000            # agent-steps: 500 battles of 500 steps x 8 agents
+  eval_freq: 100000               # train.py's periodic evaluation (evaluations.npz, best_model.zip)
+  eval_episodes: 5
+  save_freq: 100000               # checkpoints: what an interrupted run resumes from
+
+evaluation:                       # every final model, greedy, with the corrected metric (examples/evaluate.py)
+  n_episodes: 50                  # Table 4's 50 test battles
+  n_envs: 5
+  seed: 2026                      # the same battles for every model
+  both_protocols: true            # with respawn and without
+  model: final
+
+runs:
+  # --- Table 4 / Figure 3a ------------------------------------------------------------------------------------------
+  - name: coolman                 # examples/hyperparams/coolman_ppo.yml battle-8v8 (K = 2); also Figure 3b's K = 2
+    label: CoolMAN (preset)
+    algo: coolman_ppo
+  - name: coolman_tuned
+    label: CoolMAN (tuned)
+    algo: coolman_ppo
+    conf: examples/hyperparams/coolman_ppo_tuned.yml
+    conf_hint: >-
+      the tuned preset is written there from the Optuna study's best_hyperparams.yml (python tuning/tune.py ...,
+      see tuning/README.md); until then this entry is skipped
+  - name: ppo
+    label: PPO
+    algo: ppo
+  - name: dgn
+    label: DGN
+    algo: dgn
+  - name: dqn
+    label: DQN
+    algo: dqn
+  # --- Figure 3b: K = 3, 4 (K = 2 is the coolman entry above, the preset's K) -------------------------------------
+  - name: coolman_k3
+    label: CoolMAN K=3
+    algo: coolman_ppo
+    hyperparams:
+      policy_kwargs: "dict(k_neighbors=3, n_channels=3, position_channels=(7, 8))"
+  - name: coolman_k4
+    label: CoolMAN K=4
+    algo: coolman_ppo
+    hyperparams:
+      policy_kwargs: "dict(k_neighbors=4, n_channels=3, position_channels=(7, 8))"
+  # --- Table 1: the 14 v 14 model, trained with K = 4 (coolman_ppo.yml's battle-14v14 entry) ----------------------
+  - name: coolman_14v14_k4
+    label: CoolMAN 14v14 K=4
+    algo: coolman_ppo
+    env: battle-14v14
+    n_timesteps: 4000000          # the preset's budget: about 570 battles of 500 steps x 14 agents
+
+scale:                            # Table 1 (examples/scale.py), once the runs are done; seed 0's final models
+  - name: table1_8v8
+    runs: [coolman, coolman_k3, coolman_k4]
+    seed: 0
+    team_sizes: [8, 14, 20, 50, 100, 1000]
+    n_episodes: 10
+    ev_steps: 200
+  - name: table1_14v14
+    runs: [coolman_14v14_k4]
+    seed: 0
+    env: battle-14v14
+    team_sizes: [14, 20, 50, 100, 1000]
+    n_episodes: 10
+    ev_steps: 200
+
+plots:                            # examples/plot_curves.py over the finished runs (mean and 95% band over seeds)
+  - name: figure3a
+    runs: [coolman, coolman_tuned, ppo, dgn, dqn]
+    x_axis: episodes
+  - name: figure3b
+    runs: [coolman, coolman_k3, coolman_k4]
+    x_axis: episodes
