@@ -1,0 +1,250 @@
+"""
+``examples/campaign.py``: campaign file checks, the plan, run -> skip, resume of an interrupted run, locks, SIGTERM
+forwarding and the aggregation over seeds. The runs are tiny (2 v 2 on a 6 x 6 map, 16-step battles, a hundred
+agent-steps), so each training or evaluation child takes seconds.
+"""
+
+import importlib.util
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+from scipy import stats
+
+EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
+_spec = importlib.util.spec_from_file_location("sb3_coolman_examples_campaign", EXAMPLES / "campaign.py")
+campaign = importlib.util.module_from_spec(_spec)
+_spec.loader.exec_module(campaign)
+
+TINY_ENV = {"n_agents": 2, "n_opponents": 2, "map_size": 6, "max_cycles": 16, "opponent": "random"}
+TINY_PPO = {"n_envs": 1, "n_steps": 16, "batch_size": 16, "n_epochs": 1}
+
+
+def write_campaign(folder: Path, n_timesteps: int = 96, **changes) -> Path:
+    """A one-run campaign (CoolmanPPO, seed 0) plus an entry whose conf file does not exist."""
+    data = {
+        "name": "tiny",
+        "defaults": {"seeds": [0], "n_timesteps": n_timesteps, "eval_freq": 48, "eval_episodes": 1, "save_freq": 48,
+                     "env_kwargs": TINY_ENV},
+        "evaluation": {"n_episodes": 2, "n_envs": 1, "seed": 7, "both_protocols": True},
+        "runs": [
+            {"name": "coolman", "algo": "coolman_ppo", "hyperparams": TINY_PPO},
+            {"name": "tuned", "algo": "coolman_ppo", "conf": str(folder / "missing_tuned.yml"), "conf_hint": "not tuned yet"},
+        ],
+        **changes,
+    }
+    path = folder / "campaign.yml"
+    path.write_text(yaml.safe_dump(data))
+    return path
+
+
+def run_campaign(path: Path, tmp_path: Path, *args: str, wait: bool = True):
+    env = {**os.environ, "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
+    env.pop("SB3_COOLMAN_DEBUG", None)
+    command = [sys.executable, str(EXAMPLES / "campaign.py"), str(path), "--runs-dir", str(tmp_path / "runs"),
+               "--results-dir", str(tmp_path / "results"), *args]
+    if not wait:
+        return subprocess.Popen(command, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    return subprocess.run(command, env=env, capture_output=True, text=True, timeout=300)
+
+
+# ------------------------------------------------------------------------------------------------ campaign files
+
+BASE = "name: c\nruns:\n"
+
+
+@pytest.mark.parametrize(
+    "text, message",
+    [
+        (BASE + "  - {name: a, algo: ppo, seedz: [0]}\n", r"runs\[0\] \(a\): unknown key 'seedz'; known: name, label"),
+        (BASE + "  - {name: a, algo: sac}\n", r"runs\[0\] \(a\): unknown algo 'sac'; choose one of"),
+        (BASE + "  - {name: a, algo: ppo, env: battle-9v9}\n", r"runs\[0\] \(a\): unknown env id 'battle-9v9'"),
+        (BASE + "  - {name: a, algo: ppo, seeds: [0, -1]}\n", r"runs\[0\] \(a\): seeds must be a non-empty list"),
+        (BASE + "  - {name: a, algo: ppo, seeds: [one]}\n", r"runs\[0\] \(a\): seeds must be a non-empty list"),
+        (BASE + "  - {name: a, algo: ppo, seeds: []}\n", r"runs\[0\] \(a\): seeds must be a non-empty list"),
+        (BASE + "  - {name: a, algo: ppo, seeds: [1, 1]}\n", r"runs\[0\] \(a\): seeds \[1, 1\] repeat a seed"),
+        (BASE + "  - {name: a, algo: ppo, n_timesteps: -5}\n", r"runs\[0\] \(a\): n_timesteps must be a positive integer"),
+        (BASE + "  - {name: a, algo: ppo}\n  - {name: a, algo: dqn}\n", r"runs\[1\] \(a\): the name 'a' is used twice"),
+        ("name: c\nrunz: []\n", r"the campaign: unknown key 'runz'"),
+        ("name: c\nruns: []\n", r"runs must be a non-empty list"),
+        (BASE + "  - {name: a, algo: ppo}\nplots:\n  - {name: p, runs: [b]}\n",
+         r"plots\[0\] \(p\): runs \['b'\] are not entries of runs"),
+        (BASE + "  - {name: a, algo: ppo}\nscale:\n  - {name: s, runs: [a], seed: 3, team_sizes: [8]}\n",
+         r"scale\[0\] \(s\): seed 3 is not a seed of \['a'\]"),
+        (BASE + "  - {name: a, algo: ppo}\nevaluation: {n_episodes: 0}\n", r"evaluation: n_episodes must be a positive"),
+        ("name: c\nruns: [\n", r"is not valid YAML"),
+    ],
+)
+def test_a_bad_campaign_file_names_the_file_and_the_entry(tmp_path, text, message):
+    path = tmp_path / "bad.yml"
+    path.write_text(text)
+    with pytest.raises(campaign.CampaignError, match=message) as error:
+        campaign.load_campaign(path)
+    assert str(error.value).startswith(str(path)) and "\n" not in str(error.value)
+
+
+def test_the_command_line_turns_a_bad_file_into_one_line(tmp_path, capsys):
+    path = tmp_path / "bad.yml"
+    path.write_text(BASE + "  - {name: a, algo: sac}\n")
+    assert campaign.cli([str(path), "--dry-run"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("campaign.py: error: ") and str(path) in err and len(err.splitlines()) == 1
+
+
+def test_shipped_campaign_files_are_valid():
+    paper = campaign.load_campaign(EXAMPLES / "campaigns" / "paper.yml")
+    entries = {spec.entry for spec in paper.runs}
+    assert {"coolman", "coolman_tuned", "ppo", "dgn", "dqn", "coolman_k3", "coolman_k4", "coolman_14v14_k4"} <= entries
+    assert all(sorted(spec.seed for spec in paper.entry_runs(entry)) == [0, 1, 2] for entry in entries)
+    assert {spec.n_timesteps for spec in paper.runs if spec.env == "battle-8v8"} == {2_000_000}
+    assert paper.evaluation["n_episodes"] == 50 and paper.evaluation["both_protocols"]
+    assert sorted({size for job in paper.scale for size in job["team_sizes"]}) == [8, 14, 20, 50, 100, 1000]
+    # the tuned preset is a placeholder until its file exists
+    tuned = paper.entry_runs("coolman_tuned")[0]
+    if not tuned.conf.is_file():
+        status, reason = campaign.run_status(tuned, Path("/nonexistent"))
+        assert status == "skip" and "tuning/README.md" in reason
+    campaign.load_campaign(EXAMPLES / "campaigns" / "smoke.yml")
+
+
+# ------------------------------------------------------------------------------------------------------- the plan
+
+
+def test_dry_run_prints_the_plan_and_starts_nothing(tmp_path, capsys):
+    path = write_campaign(tmp_path)
+    runs = tmp_path / "runs"
+    assert campaign.main([str(path), "--runs-dir", str(runs), "--results-dir", str(tmp_path / "results"), "--dry-run"]) == 0
+    out = capsys.readouterr().out
+    assert "train    coolman_s0: not started" in out
+    assert "examples/train.py --algo coolman_ppo --env battle-8v8 --seed 0" in out and "--num-threads 1" in out
+    assert "skip     tuned_s0: its conf file" in out and "not tuned yet" in out
+    assert "plan: 1 skip, 1 train" in out
+    assert not runs.exists() and not (tmp_path / "results").exists()
+
+
+def test_status_of_a_folder_killed_before_its_first_save_is_restart(tmp_path):
+    spec = campaign.load_campaign(write_campaign(tmp_path)).runs[0]
+    run_dir = tmp_path / "runs" / spec.run_id
+    folder = run_dir / "coolman_ppo" / "battle-8v8_1"
+    folder.mkdir(parents=True)
+    (folder / "args.yml").write_text("algo: coolman_ppo\n")
+    (folder / "config.yml").write_text("{}\n")
+    assert campaign.run_status(spec, run_dir)[0] == "restart"
+    (run_dir / "done.json").write_text("{}")
+    assert campaign.run_status(spec, run_dir)[0] == "done"
+
+
+# ---------------------------------------------------------------------------------------------------------- locks
+
+
+def test_a_live_lock_keeps_a_second_runner_off_and_a_stale_one_is_taken_over(tmp_path):
+    loaded = campaign.load_campaign(write_campaign(tmp_path))
+    spec = loaded.runs[0]
+    run_dir = tmp_path / "runs" / spec.run_id
+    run_dir.mkdir(parents=True)
+    sleeper = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(60)"])
+    try:
+        # the runner that wrote it is gone, its training child still runs: still locked
+        (run_dir / "lock").write_text(json.dumps({"pid": 2**22 + 12345, "child": sleeper.pid}))
+        assert campaign.run_status(spec, run_dir) == ("locked", campaign.run_status(spec, run_dir)[1])
+        assert str(sleeper.pid) in campaign.run_status(spec, run_dir)[1]
+        assert not campaign.acquire_lock(run_dir)
+        lines = []
+        runner = campaign.Runner(loaded, tmp_path / "runs", tmp_path / "results", python="/bin/false", log=lines.append)
+        assert runner.run() == 0
+        assert not (run_dir / "train.log").exists() and any("locked" in line for line in lines)
+    finally:
+        sleeper.kill()
+        sleeper.wait()
+    # every PID it names is dead now: stale, taken over
+    assert campaign.run_status(spec, run_dir)[0] == "train"
+    assert campaign.acquire_lock(run_dir)
+    assert json.loads((run_dir / "lock").read_text())["pid"] == os.getpid()
+    campaign.release_lock(run_dir)
+    assert not (run_dir / "lock").exists()
+
+
+# ----------------------------------------------------------------------------------------------------- aggregation
+
+
+def test_aggregation_over_seeds_is_scipys_t_interval(tmp_path):
+    values = {0: 0.10, 1: 0.25, 2: 0.16}
+    rows = [{"entry": "a", "entry_label": "A", "algo": "ppo", "seed": seed, "respawn": "False", "mean_reward": value,
+             "hits": 2 * value} for seed, value in values.items()]
+    rows.append({"entry": "b", "entry_label": "B", "algo": "dqn", "seed": 0, "respawn": "False", "mean_reward": 0.3,
+                 "hits": 1.0})
+    summary = {(item["entry"], item["metric"]): item for item in campaign.aggregate(rows, ("mean_reward", "hits"))}
+    sample = np.array(list(values.values()))
+    low, high = stats.t.interval(0.95, df=2, loc=sample.mean(), scale=stats.sem(sample))
+    item = summary[("a", "mean_reward")]
+    assert item["n_seeds"] == 3 and item["seeds"] == "0 1 2"
+    np.testing.assert_allclose([item["mean"], item["low"], item["high"]], [sample.mean(), low, high], rtol=1e-12)
+    np.testing.assert_allclose(summary[("a", "hits")]["high"] - summary[("a", "hits")]["mean"], 2 * (high - sample.mean()))
+    single = summary[("b", "mean_reward")]
+    assert single["n_seeds"] == 1 and single["mean"] == 0.3 and np.isnan(single["low"]) and np.isnan(single["high"])
+
+
+# ------------------------------------------------------------------------------------------- end to end (children)
+
+
+def test_run_then_skip_then_resume_an_interrupted_run(tmp_path):
+    path = write_campaign(tmp_path)
+    first = run_campaign(path, tmp_path)
+    assert first.returncode == 0, first.stdout + first.stderr
+    run_dir = tmp_path / "runs" / "coolman_s0"
+    results = tmp_path / "results"
+    assert (run_dir / "done.json").is_file() and not (run_dir / "lock").exists()
+    copied = {p.name for p in (results / "coolman_s0").iterdir()}
+    assert {"config.yml", "args.yml", "monitor.csv", "evaluations.npz", "evaluation.csv", "run.json"} <= copied
+    assert not list(results.rglob("*.zip"))
+    with open(results / "coolman_s0" / "evaluation.csv") as file:
+        assert sorted(line.split(",")[5] for line in file.readlines()[1:]) == ["False", "True"]  # both protocols
+    run = json.loads((results / "coolman_s0" / "run.json").read_text())
+    assert run["agent_steps"] >= 96 and run["train_wall_seconds"] > 0 and run["seed"] == 0
+    assert "coolman" in (results / "summary.md").read_text() and (results / "summary.csv").is_file()
+    train_log = (run_dir / "train.log").read_text()
+
+    second = run_campaign(path, tmp_path)
+    assert second.returncode == 0 and "[coolman_s0] done: finished" in second.stdout
+    assert "tuned_s0] skip" in second.stdout
+    assert (run_dir / "train.log").read_text() == train_log  # nothing started again
+
+    # an interrupted run: no marker, no final model (a kill -9 after the checkpoint at 96), a larger budget
+    (run_dir / "done.json").unlink()
+    (run_dir / "state.json").unlink()
+    final = run_dir / "coolman_ppo" / "battle-8v8_1" / "battle-8v8.zip"
+    final.unlink()
+    path = write_campaign(tmp_path, n_timesteps=160)
+    assert "resume   coolman_s0: interrupted at 96 agent-steps" in run_campaign(path, tmp_path, "--dry-run").stdout
+    third = run_campaign(path, tmp_path)
+    assert third.returncode == 0, third.stdout + third.stderr
+    assert "--resume" in (run_dir / "train.log").read_text() and "Resuming" in (run_dir / "train.log").read_text()
+    assert json.loads((results / "coolman_s0" / "run.json").read_text())["agent_steps"] >= 160
+    assert (run_dir / "done.json").is_file()
+
+
+def test_sigterm_is_forwarded_and_the_run_resumes_later(tmp_path):
+    path = write_campaign(tmp_path, n_timesteps=200_000)
+    process = run_campaign(path, tmp_path, wait=False)
+    folder = tmp_path / "runs" / "coolman_s0" / "coolman_ppo" / "battle-8v8_1"
+    deadline = time.time() + 120
+    while time.time() < deadline and not list(folder.glob("rl_model_*_steps.zip")):  # learning: the first checkpoint
+        time.sleep(0.2)
+    assert list(folder.glob("rl_model_*_steps.zip"))
+    process.send_signal(signal.SIGTERM)
+    out, _ = process.communicate(timeout=120)
+    assert process.returncode == 143, out
+    run_dir = tmp_path / "runs" / "coolman_s0"
+    state = json.loads((run_dir / "state.json").read_text())
+    assert state["segments"][-1]["returncode"] == 143 and not state["trained"]
+    assert not (run_dir / "lock").exists() and not (run_dir / "done.json").exists()
+    loaded = campaign.load_campaign(path)
+    assert campaign.run_status(loaded.runs[0], run_dir)[0] == "resume"
+    assert "SIGTERM received" in out and "resumed at the next invocation" in out
