@@ -25,6 +25,8 @@ from sb3_coolman import zoo
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     zoo.add_model_arguments(parser)
+    parser.add_argument("--pretrained", default=None, metavar="NAME",
+                        help="play a shipped team (sb3_coolman.pretrained.names(), e.g. dqn-battle-8v8) instead of a model")
     parser.add_argument("--opponent", default=None, help="random, scripted, dqn or a model path (default: the run's)")
     parser.add_argument("--env-kwargs", nargs="+", action=zoo.StoreDict, default={}, help="battle arguments, key:value")
     parser.add_argument("--n-episodes", type=int, default=1, help="battles to play (all go into the GIF)")
@@ -208,11 +210,17 @@ def main(argv: Optional[list[str]] = None) -> Optional[Path]:
         parser.error("--n-episodes must be at least 1")
     if args.scale < 1 or args.fps <= 0:
         parser.error("--scale must be at least 1 and --fps positive")
-    path, algo, env_kwargs = zoo.locate_from_args(parser, args)
+    if args.pretrained is not None:
+        from sb3_coolman import pretrained
+
+        model = pretrained.load(args.pretrained, device=args.device)
+        algo, path, env_kwargs = "pretrained", Path(args.pretrained), zoo.get_env_kwargs(args.env)
+    else:
+        path, algo, env_kwargs = zoo.locate_from_args(parser, args)
+        model = zoo.get_algo_class(algo).load(path, device=args.device)
     env_kwargs.update(args.env_kwargs)
     if args.opponent is not None:
         env_kwargs["opponent"] = args.opponent
-    model = zoo.get_algo_class(algo).load(path, device=args.device)
     print(f"Loaded {algo} from {path}; battle {env_kwargs}, respawn={args.respawn}")
 
     all_frames: list[Any] = []

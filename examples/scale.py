@@ -39,7 +39,8 @@ CSV_COLUMNS = (
 
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--models", nargs="+", required=True, help="model zips (one row each)")
+    parser.add_argument("--models", nargs="+", required=True,
+                        help="model zips, or pretrained:NAME for a shipped team (pretrained.names()); one row each")
     parser.add_argument("--algos", nargs="+", default=None, help="algorithm of each model (default: read from the zips)")
     parser.add_argument("--labels", nargs="+", default=None, help="row label of each model")
     parser.add_argument("--team-sizes", nargs="+", type=int, default=[8, 14, 20, 50, 100, 1000], help="agents per team")
@@ -269,8 +270,17 @@ def main(argv: Optional[list[str]] = None) -> Path:
     for key in ("n_agents", "n_opponents", "map_size", "respawn"):
         base_kwargs.pop(key, None)  # set per team size / by --respawn
 
+    from sb3_coolman import pretrained
+
     models = []
     for index, spec in enumerate(args.models):
+        if spec.startswith(pretrained.PREFIX):  # a shipped team: its actor only, no critic to measure
+            team = pretrained.load(spec[len(pretrained.PREFIX):], device=args.device)
+            battle = pretrained.trained_battle(team)
+            description = dict(trained_agents=battle["n_agents"], trained_map_size=battle["map_size"], k_neighbors=None,
+                               model=team)
+            models.append(("pretrained", spec, args.labels[index] if args.labels else spec, description))
+            continue
         algo = args.algos[index] if args.algos else None
         if algo is not None and algo not in zoo.ALGOS:
             parser.error(f"unknown algorithm {algo!r}; choose one of {sorted(zoo.ALGOS)}")
@@ -284,12 +294,12 @@ def main(argv: Optional[list[str]] = None) -> Path:
 
     labels = [label for _, _, label, _ in models]
     if len(set(labels)) < len(labels):  # e.g. two runs with the same K: name them by their run folder
-        labels = [f"{label} [{path.parent.name}]" for (_, path, label, _) in models]
+        labels = [f"{label} [{Path(path).parent.name}]" for (_, path, label, _) in models]
         models = [(algo, path, label, description) for (algo, path, _, description), label in zip(models, labels)]
 
     rows: list[dict[str, Any]] = []
     for algo, path, label, description in models:
-        model = zoo.get_algo_class(algo).load(path, device=args.device)
+        model = description.pop("model", None) or zoo.get_algo_class(algo).load(path, device=args.device)
         for team_size in args.team_sizes:
             map_size = choose_map_size(team_size, description["trained_agents"], description["trained_map_size"],
                                        args.map_mode, args.map_size)

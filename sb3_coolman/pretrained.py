@@ -300,6 +300,29 @@ def load(name: str, device: Union[str, th.device] = "cpu") -> PretrainedTeam:
                           th.device(device))
 
 
+#: How the scripts name a shipped team where they take a model path (``scale.py --models pretrained:dqn-battle-8v8``).
+PREFIX = "pretrained:"
+
+
+def trained_battle(team: PretrainedTeam) -> dict[str, int]:
+    """
+    The battle a shipped team was trained on.
+
+    :param team: a loaded team.
+    :return: ``n_agents`` and ``map_size`` (from its spec: the DQN's ``training.battle``, an actor's ``source.battle``
+        or the env id of ``source.env``).
+    """
+    battle = team.spec.get("training", {}).get("battle") or team.spec.get("source", {}).get("battle")
+    if not battle:
+        from sb3_coolman import zoo
+
+        env_id = team.spec.get("source", {}).get("env")
+        battle = zoo.get_env_kwargs(env_id) if env_id in zoo.ENV_IDS else {}
+    if "n_agents" not in battle:
+        raise ValueError(f"{team.name}'s spec does not say which battle it was trained on (source.battle or source.env).")
+    return {"n_agents": int(battle["n_agents"]), "map_size": int(battle.get("map_size", 12))}
+
+
 def git_commit(folder: Union[str, Path, None] = None) -> Optional[str]:
     """
     :param folder: a folder inside a git checkout (default: this package's).

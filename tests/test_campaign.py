@@ -248,3 +248,26 @@ def test_sigterm_is_forwarded_and_the_run_resumes_later(tmp_path):
     loaded = campaign.load_campaign(path)
     assert campaign.run_status(loaded.runs[0], run_dir)[0] == "resume"
     assert "SIGTERM received" in out and "resumed at the next invocation" in out
+
+
+def test_git_commit_commits_the_runs_results_folder_only(tmp_path):
+    repo = tmp_path / "repo"
+    results = repo / "docs" / "results"
+    (results / "a_s0").mkdir(parents=True)
+    (results / "a_s0" / "run.json").write_text("{}")
+    (repo / "other.txt").write_text("staged, not the runner's")
+
+    def git(*args):
+        return subprocess.run(["git", "-C", str(repo), *args], capture_output=True, text=True, check=True).stdout
+
+    git("init", "-q")
+    git("config", "user.email", "t@example.com")
+    git("config", "user.name", "t")
+    git("add", "other.txt")
+    loaded = campaign.load_campaign(write_campaign(tmp_path))
+    lines = []
+    campaign.Runner(loaded, tmp_path / "runs", results, log=lines.append)._commit(results / "a_s0", "campaign tiny: a_s0")
+    assert not lines, lines
+    assert git("log", "--format=%s") == "campaign tiny: a_s0\n"
+    assert git("show", "--name-only", "--format=").split() == ["docs/results/a_s0/run.json"]
+    assert "A  other.txt" in git("status", "--short")  # still staged, not swept into the commit

@@ -118,3 +118,27 @@ def test_coolman_registry_entry_loads_the_shipped_actor(monkeypatch, tmp_path):
     # the blue team plays a whole battle
     results = evaluate_battle("random", n_episodes=1, return_episodes=False, **{**TINY, "opponent": "coolman"})
     assert results["n_episodes"] == 1
+
+
+def test_enjoy_and_scale_take_a_shipped_team(tmp_path):
+    import importlib.util
+    from pathlib import Path
+
+    def script(name):
+        path = Path(__file__).resolve().parents[1] / "examples" / f"{name}.py"
+        spec = importlib.util.spec_from_file_location(f"sb3_coolman_examples_{name}_pretrained", path)
+        module = importlib.util.module_from_spec(spec)
+        spec.loader.exec_module(module)
+        return module
+
+    tiny = ["max_cycles:8", "opponent:random"]
+    assert script("enjoy").main(["--pretrained", "dqn-battle-8v8", "--no-gif", "--env-kwargs", *tiny]) is None
+    csv_path = script("scale").main(["--models", "pretrained:dqn-battle-8v8", "--team-sizes", "2", "--n-episodes", "1",
+                                     "--ev-steps", "0", "--env-kwargs", *tiny, "--csv", str(tmp_path / "s.csv")])
+    import csv
+
+    with open(csv_path) as file:
+        rows = list(csv.DictReader(file))
+    expected = [("pretrained:dqn-battle-8v8", "2", "8")]
+    assert [(row["label"], row["team_size"], row["trained_agents"]) for row in rows] == expected
+    assert np.isfinite(float(rows[0]["mean_reward"]))
