@@ -12,8 +12,9 @@ Pretrained battle teams shipped with the package, loaded offline: ``sb3_coolman.
 
 ``load`` returns a :class:`PretrainedTeam`: a per-agent actor with SB3's ``predict(observation, state, episode_start,
 deterministic)`` on a batch of one agent's observations ``(n, 13, 13, 9)``, which ``evaluate_battle``,
-``examples/enjoy.py`` and ``examples/scale.py`` take as the learner (red) team. The same CoolMAN actors play the blue
-team with ``opponent="coolman"`` (``"coolman-8v8"``, ``"coolman-14v14"``), mirrored into the red frame they were
+``examples/enjoy.py --pretrained NAME`` and ``examples/scale.py --models pretrained:NAME`` take as the learner (red)
+team. The same CoolMAN actors play the blue team with ``opponent="coolman"`` (the 8-agent one;
+``make_opponent("coolman", name="coolman-battle-14v14")`` for the other), mirrored into the red frame they were
 trained in as the DQN opponent is (:mod:`sb3_coolman.envs.dqn_opponent`).
 
 Two kinds of files live in ``sb3_coolman/envs/opponents/`` (package data), each a ``.pt`` of tensors only (read with
