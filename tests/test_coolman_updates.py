@@ -170,11 +170,14 @@ def test_fast_path_matches_float32_on_fixed_weights():
         values16, log_prob16, _ = model.policy.evaluate_actions(observations, actions)
         target16 = model.policy.predict_values(observations)
         distribution16 = model.policy.get_distribution(observations)
+        distribution32 = CoolmanPPO("CnnPolicy", env, n_steps=8, batch_size=16, precision="fp32", seed=0,
+                                    device="cpu").policy.get_distribution(observations)
     assert values16.dtype == th.float32 and log_prob16.dtype == th.float32
     assert th.allclose(values16, values32, atol=0.05), (values16 - values32).abs().max()
     assert th.allclose(target16, target32, atol=0.05)
     assert th.allclose(log_prob16, log_prob32, atol=0.05), (log_prob16 - log_prob32).abs().max()
-    assert th.allclose(distribution16.log_prob(actions), log_prob32, atol=0.05)
+    # deployment (predict, get_distribution) is float32 whatever the training precision
+    assert th.equal(distribution16.log_prob(actions), distribution32.log_prob(actions))
     # not trivially equal: autocast did run
     assert not th.equal(values16, values32)
 

@@ -349,8 +349,11 @@ class CoolmanActorCriticPolicy(ActorCriticPolicy):
     # -- helpers -----------------------------------------------------------------------------------------------
     def set_precision(self, dtype: Optional[th.dtype]) -> None:
         """
-        Run the encoders (actor's and both critics') under autocast to ``dtype`` (``None``: float32). Weights,
-        the heat kernel, the heads and the losses stay float32 (see :mod:`sb3_coolman.common.precision`).
+        Run the encoders (actor's and both critics') under autocast to ``dtype`` (``None``: float32) in training:
+        rollouts (:meth:`act`, the target critic's values) and updates (:meth:`evaluate_actions`). Weights, the heat
+        kernel, the heads and the losses stay float32 (see :mod:`sb3_coolman.common.precision`). ``predict`` and
+        ``get_distribution`` (deployment, evaluation) always run in float32: SB3 routes them past the policy's
+        feature extraction, and a model's greedy actions then do not depend on the precision it was trained with.
 
         :param dtype: ``None``, ``th.bfloat16`` or ``th.float16``
         """
@@ -399,19 +402,6 @@ class CoolmanActorCriticPolicy(ActorCriticPolicy):
             return
         th.nn.utils.clip_grad_norm_(self.actor_parameters(), max_norm)
         th.nn.utils.clip_grad_norm_(self.critic_parameters(), max_norm)
-
-    def extract_features(  # type: ignore[override]
-        self, obs: PyTorchObs, features_extractor: Optional[BaseFeaturesExtractor] = None
-    ) -> Union[th.Tensor, tuple[th.Tensor, th.Tensor]]:
-        """SB3's feature extraction (``get_distribution``, ``predict``), with the encoders under the policy's autocast."""
-        # CooLMAN: autocast the encoders, float32 features out
-        if self.encoder_dtype is None:
-            return super().extract_features(obs, features_extractor)
-        with th.autocast(device_type=self.device.type, dtype=self.encoder_dtype):
-            features = super().extract_features(obs, features_extractor)
-        if isinstance(features, tuple):
-            return tuple(feature.float() for feature in features)
-        return features.float()
 
     def set_training_mode(self, mode: bool) -> None:
         """
