@@ -495,8 +495,10 @@ def copy_results(spec: RunSpec, run_dir: Path, results_dir: Path) -> Path:
     target.mkdir(parents=True, exist_ok=True)
     folder = train_folder(spec, run_dir)
     for name in RUN_OUTPUTS:
-        if folder is not None and (folder / name).is_file():
-            shutil.copy2(folder / name, target / name)
+        # the settings live in <run>/<env id>/ (RL Zoo's place) or, in older runs, at the top of the run folder
+        source_folder = zoo.run_settings_folder(folder) if folder is not None and name in zoo.SETTINGS_FILES else folder
+        if source_folder is not None and (source_folder / name).is_file():
+            shutil.copy2(source_folder / name, target / name)
     if (run_dir / "evaluation.csv").is_file():
         shutil.copy2(run_dir / "evaluation.csv", target / "evaluation.csv")
     state = read_state(run_dir)
