@@ -1,0 +1,23 @@
+algo: coolman_ppo
+env: battle-8v8
+n_timesteps: 200000
+seed: 1
+log_folder: /root/coolman_runs/200k/coolman_nodeath_s1
+eval_freq: 50000
+eval_episodes: 3
+eval_stochastic: false
+eval_respawn: false
+save_freq: 50000
+keep_checkpoints: 3
+save_replay_buffer: false
+tensorboard_log: ''
+conf_file: null
+hyperparams: {}
+env_kwargs:
+  death_ends_return: false
+trained_agent: ''
+device: auto
+num_threads: 1
+verbose: 1
+no_progress: true
+hyperparams_file: /root/campaign_src/examples/hyperparams/coolman_ppo.yml
