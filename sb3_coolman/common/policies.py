@@ -24,7 +24,7 @@ from stable_baselines3.common.type_aliases import PyTorchObs, Schedule
 from torch import nn
 
 from sb3_coolman.common.critic import HeatDiffusedCritic
-from sb3_coolman.common.precision import encode, float32_region, inference_autocast, with_fast_adam
+from sb3_coolman.common.precision import autocast, encode, float32_region, with_fast_adam
 from sb3_coolman.common.torch_layers import GridCNN
 
 
@@ -363,10 +363,13 @@ class CoolmanActorCriticPolicy(ActorCriticPolicy):
 
     def rollout_autocast(self):
         """
-        One autocast region for a whole rollout (no weight changes inside it), so that the encoders' weights are cast
-        once per rollout, not at every step; a context that does nothing in float32.
+        One autocast region for a whole rollout (no weight changes inside it): autocast casts each weight once per
+        region and keeps the copy, so the encoders' weights are cast once per rollout instead of at every step (about
+        2 ms a step for two GridCNNs). What must stay float32 inside it runs in ``float32_region``; ``encode`` reuses
+        the open region. Never span an optimizer step with it: the cached copies would go stale. A context that does
+        nothing in float32.
         """
-        return inference_autocast(self.device, self.encoder_dtype)
+        return autocast(self.device, self.encoder_dtype)
 
     @property
     def k_neighbors(self) -> int:
@@ -481,17 +484,9 @@ class CoolmanActorCriticPolicy(ActorCriticPolicy):
         :return: action, value and log probability of the action
         """
         self._check_group_rows(obs)
-        preprocessed_obs = preprocess_obs(obs, self.observation_space, normalize_images=self.normalize_images)
-        pi_features = encode(self.pi_features_extractor, preprocessed_obs, self.encoder_dtype)
-        # CooLMAN: the actor's head and distribution stay float32 inside a rollout's autocast region
-        with float32_region(pi_features.device):
-            latent_pi = self.mlp_extractor.forward_actor(pi_features)
-            distribution = self._get_action_dist_from_latent(latent_pi)
-            actions = distribution.get_actions(deterministic=deterministic)
-            log_prob = distribution.log_prob(actions)
-        actions = actions.reshape((-1, *self.action_space.shape))  # type: ignore[misc]
+        actions, log_prob = self.act(obs, deterministic)
         # CooLMAN: values for GAE come from the target critic
-        values = self._critic_values(self.target_critic, obs, preprocessed_obs)
+        values = self._critic_values(self.target_critic, obs)
         return actions, values, log_prob
 
     def act(self, obs: th.Tensor, deterministic: bool = False) -> tuple[th.Tensor, th.Tensor]:
@@ -509,6 +504,7 @@ class CoolmanActorCriticPolicy(ActorCriticPolicy):
         """
         preprocessed_obs = preprocess_obs(obs, self.observation_space, normalize_images=self.normalize_images)
         pi_features = encode(self.pi_features_extractor, preprocessed_obs, self.encoder_dtype)
+        # CooLMAN: the actor's head and distribution stay float32 inside a rollout's autocast region
         with float32_region(pi_features.device):
             distribution = self._get_action_dist_from_latent(self.mlp_extractor.forward_actor(pi_features))
             actions = distribution.get_actions(deterministic=deterministic)

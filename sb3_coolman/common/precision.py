@@ -88,49 +88,40 @@ def autocast(device: Union[th.device, str], dtype: Optional[th.dtype]) -> Contex
     return th.autocast(device_type=th.device(device).type, dtype=dtype)
 
 
-def autocast_active(device: Union[th.device, str], dtype: th.dtype) -> bool:
-    """Whether the code runs inside an autocast region of ``dtype`` on ``device``'s type already."""
-    device_type = th.device(device).type
+def _autocast_dtype(device_type: str) -> Optional[th.dtype]:
+    """The dtype of the autocast region open on ``device_type``, ``None`` when none is."""
     try:
-        return th.is_autocast_enabled(device_type) and th.get_autocast_dtype(device_type) == dtype
+        if not th.is_autocast_enabled(device_type):
+            return None
+        return th.get_autocast_dtype(device_type)
     except TypeError:  # torch < 2.4 has per-device functions only
         if device_type == "cpu":
-            return th.is_autocast_cpu_enabled() and th.get_autocast_cpu_dtype() == dtype
-        return th.is_autocast_enabled() and th.get_autocast_gpu_dtype() == dtype
+            return th.get_autocast_cpu_dtype() if th.is_autocast_cpu_enabled() else None
+        return th.get_autocast_gpu_dtype() if th.is_autocast_enabled() else None
+
+
+def autocast_active(device: Union[th.device, str], dtype: th.dtype) -> bool:
+    """Whether the code runs inside an autocast region of ``dtype`` on ``device``'s type already."""
+    return _autocast_dtype(th.device(device).type) == dtype
 
 
 def float32_region(device: Union[th.device, str]) -> ContextManager:
     """
     A region where autocast is off (everything after the encoders), or a context that does nothing when no autocast
-    is on. Needed inside :func:`inference_autocast`, which keeps one autocast region open over a whole rollout.
+    is on. Needed inside a rollout's autocast region (``CoolmanActorCriticPolicy.rollout_autocast``).
 
     :param device: the tensors' device.
     """
     device_type = th.device(device).type
-    try:
-        enabled = th.is_autocast_enabled(device_type)
-    except TypeError:  # torch < 2.4
-        enabled = th.is_autocast_cpu_enabled() if device_type == "cpu" else th.is_autocast_enabled()
-    return th.autocast(device_type=device_type, enabled=False) if enabled else nullcontext()
-
-
-def inference_autocast(device: Union[th.device, str], dtype: Optional[th.dtype]) -> ContextManager:
-    """
-    One autocast region over a span without weight updates (a rollout): autocast casts each weight to ``dtype`` once
-    per region and keeps the copy, so one region over all steps casts the encoders' weights once instead of at every
-    step (about 2 ms a step for two GridCNNs). Code that must stay float32 inside it runs in :func:`float32_region`;
-    :func:`encode` does. Never span an optimizer step with it: the cached copies would go stale.
-
-    :param device: the tensors' device.
-    :param dtype: the encoders' autocast dtype (``None``: nothing to do).
-    """
-    return autocast(device, dtype)
+    if _autocast_dtype(device_type) is None:
+        return nullcontext()
+    return th.autocast(device_type=device_type, enabled=False)
 
 
 def encode(extractor: th.nn.Module, observations: th.Tensor, dtype: Optional[th.dtype]) -> Any:
     """
     Run an encoder under autocast and return float32 features (what the heat critic, the heads and the losses get).
-    Inside an open region of the same dtype (:func:`inference_autocast`) it runs there, with the region's cached
+    Inside an open region of the same dtype (a rollout's) it runs there, with the region's cached
     weight copies.
 
     Shapes:

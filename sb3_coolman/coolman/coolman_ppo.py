@@ -491,7 +491,6 @@ class CoolmanPPO(CheckedLoadMixin, PPO):
         # Switch to eval mode (this affects batch norm / dropout)
         self.policy.set_training_mode(False)
 
-        n_steps = 0
         rollout_buffer.reset()
         # Sample new weights for the state dependent exploration
         if self.use_sde:
