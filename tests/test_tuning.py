@@ -15,6 +15,7 @@ import importlib.util
 import math
 import os
 import signal
+import sqlite3
 import subprocess
 import sys
 import time
@@ -299,6 +300,18 @@ def _cheap_cli_args(log_folder, n_trials, study_name="killed"):
             "--heartbeat-interval", "1", "--grace-period", "3"]
 
 
+def _study_exists(database: Path, study_name: str) -> bool:
+    """Whether tune.py has created the study, read without creating anything: an Optuna connection opened while the
+    worker creates the schema would race it for Optuna's tables (CI failed on that once)."""
+    if not database.exists():
+        return False
+    try:
+        with contextlib.closing(sqlite3.connect(f"file:{database}?mode=ro", uri=True, timeout=5)) as connection:
+            return connection.execute("SELECT 1 FROM studies WHERE study_name = ?", (study_name,)).fetchone() is not None
+    except sqlite3.OperationalError:  # no tables yet, or the file is being created
+        return False
+
+
 def test_cli_killed_mid_trial_then_rerun_retries_it(tmp_path):
     """SIGKILL through the real command line: the heartbeat fails the killed trial, the rerun retries it."""
     args = _cheap_cli_args(tmp_path, n_trials=4)
@@ -312,12 +325,9 @@ def test_cli_killed_mid_trial_then_rerun_retries_it(tmp_path):
             time.sleep(0.3)
             if process.poll() is not None:
                 pytest.fail(f"tune.py ended before it could be killed:\n{process.stdout.read()}")
-            if not database.exists():
+            if not _study_exists(database, "killed"):
                 continue
-            try:
-                trials = optuna.load_study(study_name="killed", storage=sqlite_url(database)).get_trials(deepcopy=False)
-            except KeyError:  # the study is not created yet
-                continue
+            trials = optuna.load_study(study_name="killed", storage=sqlite_url(database)).get_trials(deepcopy=False)
             running = [t for t in trials if t.state == TrialState.RUNNING and t.user_attrs.get("worker_pid") == process.pid]
             done = [t for t in trials if t.state == TrialState.COMPLETE]
             if running and done:
