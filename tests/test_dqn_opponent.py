@@ -1,7 +1,9 @@
 """Tests of the frozen DQN opponent: the shipped checkpoint, offline loading, installs, mirroring, bad specs."""
 
+import copy
 import importlib.util
 import json
+import pickle
 import shutil
 import socket
 import subprocess
@@ -234,3 +236,85 @@ def test_train_opponent_script_checkpoints_resumes_and_exports(tmp_path, capsys)
     opponent.reset(np.random.default_rng(0), 12)
     inputs = OpponentInputs.from_arrays(np.zeros((2, *OBSERVATION_SHAPE), np.float32), np.zeros((2, 2)), np.zeros((1, 2)))
     assert opponent.act(inputs).shape == (2,)
+
+
+# ---------------------------------------------------------------------------------------------------------------------
+# One forward pass for all battle copies
+# ---------------------------------------------------------------------------------------------------------------------
+
+
+def _rollout(batch_opponents: bool, n_steps: int = 150, **battle_kwargs):
+    venv = make_battle_vec_env(n_envs=3, seed=11, opponent="dqn", batch_opponents=batch_opponents, **battle_kwargs)
+    rng = np.random.default_rng(5)
+    record = [venv.reset()]
+    for _ in range(n_steps):
+        observations, rewards, dones, infos = venv.step(rng.integers(0, 21, venv.num_envs))
+        record += [observations, rewards, dones, [info.get("battle") for info in infos]]
+    venv.close()
+    return record
+
+
+@pytest.mark.parametrize("respawn", [True, False])
+def test_batched_opponent_plays_the_same_battles_as_one_call_per_copy(respawn):
+    # without respawn, battles end at different steps and copies field different numbers of units (some none)
+    battle_kwargs = dict(n_agents=4, n_opponents=4, map_size=10, max_cycles=40, respawn=respawn)
+    batched, per_copy = _rollout(True, **battle_kwargs), _rollout(False, **battle_kwargs)
+    assert len(batched) == len(per_copy)
+    for a, b in zip(batched, per_copy):
+        if isinstance(a, np.ndarray):
+            np.testing.assert_array_equal(a, b)
+        else:
+            assert a == b
+
+
+def test_act_batch_matches_act_team_by_team_and_falls_back_on_other_networks():
+    rng = np.random.default_rng(0)
+    opponents = [make_opponent("dqn", OBSERVATION_SPACE, spaces.Discrete(21)) for _ in range(3)]
+    for opponent, map_size in zip(opponents, (12, 12, 20)):
+        opponent.reset(np.random.default_rng(0), map_size)
+    # one network for every opponent from the shipped file; a pickled copy (a vec env's battle copy) shares it too
+    assert opponents[0].q_network is opponents[1].q_network is opponents[2].q_network
+    pickled = pickle.loads(pickle.dumps(opponents[0]))
+    assert pickled.q_network is opponents[0].q_network and pickled.map_size == 12
+    inputs = [
+        OpponentInputs.from_arrays(
+            rng.uniform(0, 1, (n, *OBSERVATION_SHAPE)).astype(np.float32), np.zeros((n, 2), int), np.zeros((1, 2), int)
+        )
+        for n in (5, 0, 8)
+    ]
+    expected = [opponent.act(team_inputs) for opponent, team_inputs in zip(opponents, inputs)]
+    batched = DQNOpponent.act_batch(opponents, inputs)
+    assert [a.shape for a in batched] == [(5,), (0,), (8,)]
+    for a, b in zip(batched, expected):
+        np.testing.assert_array_equal(a, b)
+    # a team on its own network is asked on its own: same actions, no mixing of weights
+    other = DQNOpponent.__new__(DQNOpponent)
+    other.__dict__.update(opponents[2].__dict__)
+    other.q_network = copy.deepcopy(opponents[2].q_network)
+    with th.no_grad():
+        for parameter in other.q_network.parameters():
+            parameter.mul_(-1.0)
+    mixed = DQNOpponent.act_batch([opponents[0], other], [inputs[0], inputs[2]])
+    np.testing.assert_array_equal(mixed[0], expected[0])
+    np.testing.assert_array_equal(mixed[1], other.act(inputs[2]))
+    assert not np.array_equal(mixed[1], expected[2])
+
+
+def test_given_opponent_actions_are_checked_used_once_and_dropped_at_reset():
+    env = BattleEnv(n_agents=2, n_opponents=2, map_size=8, max_cycles=10, opponent="dqn", seed=0)
+    with pytest.raises(RuntimeError, match="reset"):
+        env.opponent_inputs()
+    env.reset()
+    assert env.opponent_inputs().n_units == 2
+    env.set_opponent_actions(np.array([0, 1, 2]))
+    with pytest.raises(ValueError, match=r"set_opponent_actions got int64 actions of shape \(3,\), expected \(2,\)"):
+        env.step({agent: 6 for agent in env.agents})
+    env.reset()
+    env.set_opponent_actions(np.array([0, 25]))
+    with pytest.raises(ValueError, match=r"set_opponent_actions got actions outside \[0, 21\)"):
+        env.step({agent: 6 for agent in env.agents})
+    env.reset()
+    env.set_opponent_actions(np.array([0, 1]))
+    env.reset()  # a reset drops actions given for the battle before it
+    env.step({agent: 6 for agent in env.agents})
+    assert env._given_opponent_actions is None

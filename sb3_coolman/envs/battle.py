@@ -298,6 +298,7 @@ class BattleEnv(ParallelEnv, EzPickle):
         self._expired = 0
         self._team_reward = 0.0
         self._last_battle: Optional[Dict[str, Any]] = None
+        self._given_opponent_actions: Optional[np.ndarray] = None
 
     # ------------------------------------------------------------------ spaces
     def observation_space(self, agent: str) -> spaces.Space:
@@ -407,6 +408,7 @@ class BattleEnv(ParallelEnv, EzPickle):
         self._expired = 0
         self._team_reward = 0.0
         self._last_battle = None
+        self._given_opponent_actions = None
         occupied = self._occupancy()
         red_cells = self._free_cells(LEARNER_TEAM, self.n_agents, occupied)
         blue_cells = self._free_cells(OPPONENT_TEAM, self.n_opponents, occupied)
@@ -422,24 +424,42 @@ class BattleEnv(ParallelEnv, EzPickle):
         infos: Dict[str, Dict[str, Any]] = {agent: {} for agent in self.agents}
         return observations, infos
 
-    def _opponent_actions(self) -> np.ndarray:
+    def opponent_inputs(self) -> OpponentInputs:
+        """
+        What the opponent team sees now, before the next :meth:`step` (fields computed on first access: the engine
+        only builds what the opponent reads).
+
+        :return: the opponent team's inputs.
+        """
+        if not self.agents:
+            raise RuntimeError("opponent_inputs() needs a battle in progress: call reset() first.")
         engine, blue = self._engine, self._blue_handle
-        n_blue = engine.get_num(blue)
-        # lazily computed: the engine only builds what the opponent reads
-        inputs = OpponentInputs(
-            n_blue,
+        return OpponentInputs(
+            engine.get_num(blue),
             observations=lambda: self._team_observations(blue),
             positions=lambda: engine.get_pos(blue).astype(np.int64),
             enemy_positions=lambda: engine.get_pos(self._red_handle).astype(np.int64),
         )
-        actions = np.asarray(self.opponent.act(inputs))
+
+    def set_opponent_actions(self, actions: np.ndarray) -> None:
+        """
+        Give the opponent team's actions for the next :meth:`step` instead of asking :attr:`opponent` (a vec env
+        computes them for all its copies in one batch, see :meth:`Opponent.act_batch`); checked like the opponent's
+        own, used once, dropped by :meth:`reset`.
+
+        :param actions: (live opponent units,) ints in ``[0, 21)``, in the order of :meth:`opponent_inputs`.
+        """
+        self._given_opponent_actions = np.asarray(actions)
+
+    def _opponent_actions(self) -> np.ndarray:
+        n_blue = self._engine.get_num(self._blue_handle)
+        given, self._given_opponent_actions = self._given_opponent_actions, None
+        actions = np.asarray(self.opponent.act(self.opponent_inputs())) if given is None else given
+        source = f"{self.opponent!r}.act returned" if given is None else "set_opponent_actions got"
         if actions.shape != (n_blue,) or not np.issubdtype(actions.dtype, np.integer):
-            raise ValueError(
-                f"{self.opponent!r}.act returned {actions.dtype} actions of shape {actions.shape}, "
-                f"expected ({n_blue},) integers."
-            )
+            raise ValueError(f"{source} {actions.dtype} actions of shape {actions.shape}, expected ({n_blue},) integers.")
         if len(actions) and (actions.min() < 0 or actions.max() >= N_ACTIONS):
-            raise ValueError(f"{self.opponent!r}.act returned actions outside [0, {N_ACTIONS}): {actions}.")
+            raise ValueError(f"{source} actions outside [0, {N_ACTIONS}): {actions}.")
         return np.ascontiguousarray(actions, dtype=np.int32)
 
     def _learner_actions(self, actions: Dict[str, Any]) -> np.ndarray:

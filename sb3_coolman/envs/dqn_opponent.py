@@ -18,8 +18,9 @@ The registry entry ``"dqn"`` of :data:`~sb3_coolman.envs.opponents.OPPONENT_REGI
 
 import json
 import math
+import weakref
 from pathlib import Path
-from typing import Any, Optional, Union
+from typing import Any, List, Optional, Sequence, Union
 
 import numpy as np
 import torch as th
@@ -172,21 +173,44 @@ def spec_spaces(spec: dict[str, Any]) -> tuple[spaces.Box, spaces.Discrete]:
     return observation_space, spaces.Discrete(int(spec["action_space"]["n"]))
 
 
+#: (weights file, its mtime and size, device, architecture) -> the loaded network, while some opponent holds it
+_LOADED_NETWORKS: "weakref.WeakValueDictionary[tuple, FrozenQNetwork]" = weakref.WeakValueDictionary()
+
+
 def load_q_network(spec: dict[str, Any], device: Union[str, th.device] = "cpu") -> FrozenQNetwork:
     """
-    Build the network of ``spec`` and load its weights (tensors only: ``torch.load(weights_only=True)``).
+    The network of ``spec`` with its weights (tensors only: ``torch.load(weights_only=True)``), loaded once per
+    process and device: every opponent built from the same, unchanged file shares it (the battle copies of a vec env
+    then act in one batch, see :meth:`DQNOpponent.act_batch`). It is frozen: do not train it in place.
 
     :param spec: a checkpoint spec from :func:`read_spec`.
     :param device: torch device.
     :return: the network, in evaluation mode, without gradients.
     """
+    weights_path = (Path(spec["_path"]).parent / spec["weights"]).resolve()
+    if not weights_path.is_file():
+        raise ValueError(f"The DQN opponent's weights {weights_path} are missing (the package data was not installed?).")
+    stat = weights_path.stat()
+    architecture = json.dumps(spec["architecture"], sort_keys=True)
+    key = (str(weights_path), stat.st_mtime_ns, stat.st_size, str(th.device(device)), architecture)
+    network = _LOADED_NETWORKS.get(key)
+    if network is None:
+        network = _load_q_network(spec, weights_path, device)
+        _LOADED_NETWORKS[key] = network
+    return network
+
+
+def _load_q_network(spec: dict[str, Any], weights_path: Path, device: Union[str, th.device]) -> FrozenQNetwork:
+    """
+    :param spec: a checkpoint spec.
+    :param weights_path: its weights file.
+    :param device: torch device.
+    :return: a new network with the file's weights.
+    """
     observation_space, action_space = spec_spaces(spec)
     architecture = spec["architecture"]
     network = FrozenQNetwork(observation_space, int(action_space.n), architecture["features_extractor_kwargs"],
                              architecture["net_arch"])
-    weights_path = Path(spec["_path"]).parent / spec["weights"]
-    if not weights_path.is_file():
-        raise ValueError(f"The DQN opponent's weights {weights_path} are missing (the package data was not installed?).")
     state_dict = th.load(weights_path, map_location=device, weights_only=True)
     network.load_state_dict(state_dict, strict=True)
     network.to(device).eval()
@@ -211,6 +235,17 @@ class DQNOpponent(Opponent):
         self.observation_space, self.action_space = spec_spaces(self.spec)
         self.mirror = bool(mirror)
         self.device = th.device(device)
+        self.q_network = load_q_network(self.spec, self.device)
+
+    def __getstate__(self) -> dict[str, Any]:
+        # a copy (a vec env's battle copies, subprocesses) reloads the network through load_q_network, so copies in
+        # one process share it instead of carrying their own weights
+        state = self.__dict__.copy()
+        del state["q_network"]
+        return state
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        self.__dict__.update(state)
         self.q_network = load_q_network(self.spec, self.device)
 
     def check_spaces(self, observation_space: spaces.Space, action_space: spaces.Space) -> None:
@@ -253,6 +288,46 @@ class DQNOpponent(Opponent):
         """
         if inputs.n_units == 0:
             return np.zeros(0, dtype=np.int64)
+        return self._battle_actions(self.q_values(self._network_observations(inputs)))
+
+    @classmethod
+    def act_batch(cls, opponents: Sequence[Opponent], inputs: Sequence[OpponentInputs]) -> List[np.ndarray]:
+        """
+        The greedy actions of several teams in one forward pass, when they share one Q-network (every ``"dqn"``
+        opponent built from the same file in a process does, see :func:`load_q_network`): one call on 32 units
+        instead of four on 8 (2.9 ms against 8.6 ms on one core, fp32). The same actions as :meth:`act`, up to
+        float rounding at exact ties. Teams on different networks or devices are asked in turn.
+
+        Shapes:
+            - inputs[i].observations: (n_i, 13, 13, 9)
+            - return[i]: (n_i,) int64
+
+        :param opponents: the teams' opponents.
+        :param inputs: each team's inputs.
+        :return: each team's actions.
+        """
+        first = opponents[0]
+        if any(not isinstance(o, DQNOpponent) or o.q_network is not first.q_network for o in opponents):
+            return super().act_batch(opponents, inputs)
+        observations = [o._network_observations(team_inputs) for o, team_inputs in zip(opponents, inputs)]
+        # (sum n_i, 21) Q-values of all teams' units -> one (n_i, 21) block per team
+        q_values = first.q_values(np.concatenate(observations)) if any(len(v) for v in observations) else None
+        ends = np.cumsum([len(v) for v in observations])
+        return [
+            o._battle_actions(q_values[end - len(v) : end]) if len(v) else np.zeros(0, dtype=np.int64)
+            for o, v, end in zip(opponents, observations, ends)
+        ]
+
+    def _network_observations(self, inputs: OpponentInputs) -> np.ndarray:
+        """
+        Shapes:
+            - return: (inputs.n_units, 13, 13, 9) float32, mirrored into the red frame when ``mirror``
+
+        :param inputs: the team's inputs.
+        :return: the observations as the network takes them.
+        """
+        if inputs.n_units == 0:
+            return np.zeros((0, *self.observation_space.shape), dtype=np.float32)
         observations = np.asarray(inputs.observations)
         expected = tuple(self.observation_space.shape)
         if observations.ndim != len(expected) + 1 or tuple(observations.shape[1:]) != expected:
@@ -263,7 +338,14 @@ class DQNOpponent(Opponent):
             if self.map_size is None:
                 raise ValueError("DQNOpponent.reset(rng, map_size) must be called before act() when mirror=True.")
             observations = mirror_observations(observations, self.map_size)
-        actions = self.q_values(observations).argmax(axis=1).astype(np.int64)
+        return observations
+
+    def _battle_actions(self, q_values: np.ndarray) -> np.ndarray:
+        """
+        :param q_values: (n, 21) Q-values of the network's (possibly mirrored) observations.
+        :return: (n,) int64 greedy actions in the battle's frame.
+        """
+        actions = q_values.argmax(axis=1).astype(np.int64)
         return MIRRORED_ACTION[actions] if self.mirror else actions
 
     def __repr__(self) -> str:

@@ -43,7 +43,7 @@ import inspect
 import os
 from abc import ABC, abstractmethod
 from pathlib import Path
-from typing import Any, Callable, Dict, Optional, Union
+from typing import Any, Callable, Dict, List, Optional, Sequence, Union
 
 import numpy as np
 from gymnasium import spaces
@@ -167,6 +167,19 @@ class Opponent(ABC):
         :param inputs: the team's observations and the engine's positions of both teams (see :class:`OpponentInputs`).
         :return: one action per unit, in the order of ``inputs.positions``/``inputs.observations``.
         """
+
+    @classmethod
+    def act_batch(cls, opponents: Sequence["Opponent"], inputs: Sequence[OpponentInputs]) -> List[np.ndarray]:
+        """
+        The actions of several teams of this class at once, one per battle (a vec env's copies). Subclasses whose
+        teams share a network override it to run one forward pass for all (see ``DQNOpponent``); the default asks
+        each opponent in turn, exactly as :meth:`act`.
+
+        :param opponents: the teams' opponents, all instances of ``cls``.
+        :param inputs: each team's inputs.
+        :return: each team's actions, as :meth:`act` returns them.
+        """
+        return [opponent.act(team_inputs) for opponent, team_inputs in zip(opponents, inputs)]
 
     def __repr__(self) -> str:
         return f"{type(self).__name__}()"

@@ -49,6 +49,7 @@ from stable_baselines3.common.vec_env import VecEnv, VecEnvWrapper, VecMonitor
 from stable_baselines3.common.vec_env.base_vec_env import VecEnvObs, VecEnvStepReturn
 
 from sb3_coolman.envs.battle import POSITION_CHANNELS, BattleEnv
+from sb3_coolman.envs.opponents import Opponent
 from sb3_coolman.envs.parallel_vec_env import ParallelVecEnv
 
 
@@ -125,20 +126,44 @@ class BattleVecEnv(VecEnvWrapper):
     :param venv: a :class:`ParallelVecEnv` of :class:`BattleEnv` copies (learner team only).
     :param respawn: whether the battles replace dead units (``BattleEnv(respawn=...)``).
     :param death_ends_return: with ``respawn``, end a dying unit's return at its death step (see the module docstring).
+    :param batch_opponents: compute all copies' opponent actions in one call per step (:meth:`Opponent.act_batch`:
+        one forward pass of the frozen DQN team for all copies); ``False`` lets each copy ask its own opponent, as
+        before (the same actions up to float rounding at exact ties).
     """
 
-    def __init__(self, venv: ParallelVecEnv, respawn: bool = False, death_ends_return: bool = True) -> None:
+    def __init__(
+        self, venv: ParallelVecEnv, respawn: bool = False, death_ends_return: bool = True, batch_opponents: bool = True
+    ) -> None:
         super().__init__(venv)
-        if not isinstance(death_ends_return, (bool, np.bool_)):
-            raise ValueError(f"death_ends_return must be True or False, got {death_ends_return!r}.")
+        for name, value in (("death_ends_return", death_ends_return), ("batch_opponents", batch_opponents)):
+            if not isinstance(value, (bool, np.bool_)):
+                raise ValueError(f"{name} must be True or False, got {value!r}.")
         self.respawn = bool(respawn)
         self.death_ends_return = bool(death_ends_return)
+        self.batch_opponents = bool(batch_opponents)
         self._zero_observation = np.zeros(self.observation_space.shape, dtype=self.observation_space.dtype)
 
     @property
     def battle_envs(self) -> List[BattleEnv]:
         """The ``n_envs`` :class:`BattleEnv` copies, in copy order (copy ``c`` holds slots ``c * n_agents ...``)."""
         return [env.unwrapped for env in self.venv.envs]
+
+    def _give_opponent_actions(self) -> None:
+        """
+        Ask the copies' opponents for their next actions in one :meth:`Opponent.act_batch` call (when they are all of
+        one class that batches), and hand each copy its own.
+        """
+        envs = self.battle_envs
+        opponent_class = type(envs[0].opponent)
+        if (
+            len(envs) < 2
+            or opponent_class.act_batch.__func__ is Opponent.act_batch.__func__
+            or any(type(env.opponent) is not opponent_class for env in envs)
+        ):
+            return
+        actions = opponent_class.act_batch([env.opponent for env in envs], [env.opponent_inputs() for env in envs])
+        for env, copy_actions in zip(envs, actions):
+            env.set_opponent_actions(copy_actions)
 
     def seed(self, seed: Optional[int] = None) -> Sequence[Optional[int]]:
         """
@@ -155,6 +180,8 @@ class BattleVecEnv(VecEnvWrapper):
         return observations
 
     def step_wait(self) -> VecEnvStepReturn:
+        if self.batch_opponents:
+            self._give_opponent_actions()
         observations, rewards, dones, infos = self.venv.step_wait()
         if dones.any():
             slots_per_copy = self.venv.slots_per_copy
@@ -236,6 +263,7 @@ def make_battle_vec_env(
     seed: Optional[int] = None,
     monitor: bool = True,
     death_ends_return: bool = True,
+    batch_opponents: bool = True,
     **battle_kwargs: Any,
 ) -> VecEnv:
     """
@@ -248,6 +276,8 @@ def make_battle_vec_env(
     :param death_ends_return: with ``respawn=True``, a unit's death ends its return (``done`` for that slot, no
         bootstrap from the replacement; see the module docstring). ``False``: the paper's reading, the slot's return
         runs through deaths. No effect without respawn, where a dead unit's slot stays dead.
+    :param batch_opponents: one opponent call per step for all copies (see :class:`BattleVecEnv`); ``False``: one per
+        copy.
     :param battle_kwargs: :class:`BattleEnv` arguments (``n_agents``, ``n_opponents``, ``map_size``, ``max_cycles``,
         ``opponent``, ``respawn``, ``render_mode``, rewards).
     :return: the vec env, with ``n_agents`` and ``n_envs`` attributes.
@@ -266,7 +296,9 @@ def make_battle_vec_env(
 
     # the general path: the learner team is the env's only team, so a copy is one critic group
     parallel_env = ParallelVecEnv(env_fn, n_envs=int(n_envs), seed=seed, position_channels=POSITION_CHANNELS)
-    vec_env: VecEnv = BattleVecEnv(parallel_env, respawn=respawn, death_ends_return=death_ends_return)
+    vec_env: VecEnv = BattleVecEnv(
+        parallel_env, respawn=respawn, death_ends_return=death_ends_return, batch_opponents=batch_opponents
+    )
     if monitor:
         vec_env = BattleVecMonitor(vec_env)
     return vec_env
