@@ -1,7 +1,8 @@
 """
 Training throughput of every learner of the comparison, in float32 and on the fast path, side by side in one run.
 
-Rows (the battle: ``make_battle_vec_env``, 8 v 8, map 12, ``n_envs`` 4 = 32 slots, random opponent, seed 0):
+Rows (the battle: ``make_battle_vec_env``, 8 v 8, map 12, ``n_envs`` 4 = 32 slots, seed 0, against the shipped
+frozen DQN team, which every run of the reproduction trains against; ``--opponent random`` for the battle alone):
 
 1. ``CoolmanPPO("CnnPolicy")``: GridCNN actor, the critic's own GridCNN, the heat-diffused critic, the target critic;
 2. SB3 ``PPO`` with ``GridCNN`` and separate actor/critic encoders (the like-for-like reference);
@@ -9,12 +10,13 @@ Rows (the battle: ``make_battle_vec_env``, 8 v 8, map 12, ``n_envs`` 4 = 32 slot
 4. ``DGN("CnnPolicy")`` with its reference replay ratio (one 128-group update per stored joint transition);
 5. ``BattleDQN`` (SB3's DQN) with ``GridCNN``, the battle-8v8 preset's replay ratio.
 
-Columns (modes): ``fp32, 1 thread`` (the baseline: ``precision="fp32"``, GridCNN without autocast, Adam as SB3 builds
-it), ``fast, 1 thread`` (the defaults: ``precision="auto"``, which is bfloat16 autocast of the encoders on this CPU
-with AMX, fused Adam, the rollout changes; SB3's PPO/DQN get it through ``GridCNN(precision="auto")``), and
-``fast, 2 threads``. Every timed run builds a fresh env and model, warms it up (not timed), then times ``learn``;
-runs are interleaved and the order rotates every round so that machine noise hits all alike; medians are reported,
-and ratios are medians of per-round ratios.
+Columns (modes): ``fp32, 1 thread`` (the baseline, the code as the speed issue found it: ``precision="fp32"``,
+GridCNN without autocast, Adam as SB3 builds it, the opponent team asked copy by copy, ``batch_opponents=False``),
+``fast, 1 thread`` (the defaults: ``precision="auto"``, which is bfloat16 autocast of the encoders on this CPU with
+AMX, fused Adam, the rollout changes, one opponent forward pass for all copies; SB3's PPO/DQN get the encoder's part
+through ``GridCNN(precision="auto")``), and ``fast, 2 threads``. Every timed run builds a fresh env and model, warms
+it up (not timed), then times ``learn``; runs are interleaved and the order rotates every round so that machine
+noise hits all alike; medians are reported, and ratios are medians of per-round ratios.
 
 Also measured: the encoder's own cost (GridCNN forward and forward + backward on 1,024 observations, bf16, one
 thread), from which the bound on CoolmanPPO's throughput follows (see the report), and a small MLP env (PettingZoo
@@ -42,14 +44,17 @@ N_AGENTS, N_OPPONENTS, MAP_SIZE, N_ENVS = 8, 8, 12, 4
 N_SLOTS = N_ENVS * N_AGENTS
 CONFIGS = ["CoolmanPPO", "PPO separate encoders", "PPO shared encoder", "DGN", "DQN"]
 MODES = {"fp32, 1 thread": ("fp32", 1), "fast, 1 thread": ("auto", 1), "fast, 2 threads": ("auto", 2)}
+#: the opponent team of the battle rows (``--opponent``)
+OPPONENT = "dqn"
 #: PPO-style hyperparameters of the battle rows (batch and epochs as the battle-8v8 presets; shorter rollouts)
 N_STEPS, BATCH_SIZE, N_EPOCHS = 64, 512, 4
 
 
-def battle_env(seed: int) -> Any:
+def battle_env(seed: int, batch_opponents: bool = True) -> Any:
     from sb3_coolman.envs import make_battle_vec_env
 
-    return make_battle_vec_env(n_envs=N_ENVS, seed=seed, n_agents=N_AGENTS, n_opponents=N_OPPONENTS, map_size=MAP_SIZE)
+    return make_battle_vec_env(n_envs=N_ENVS, seed=seed, n_agents=N_AGENTS, n_opponents=N_OPPONENTS, map_size=MAP_SIZE,
+                               opponent=OPPONENT, batch_opponents=batch_opponents)
 
 
 def make_model(name: str, precision: str, seed: int) -> Any:
@@ -67,8 +72,8 @@ def make_model(name: str, precision: str, seed: int) -> Any:
     from sb3_coolman.common.torch_layers import GridCNN
     from sb3_coolman.coolman import CoolmanPPO
 
-    env = battle_env(seed)
     fast = precision != "fp32"
+    env = battle_env(seed, batch_opponents=fast)
     # the baseline is Adam as SB3 builds it (a loop over tensors); the fast path leaves the project's default (fused)
     baseline_adam = {} if fast else dict(optimizer_kwargs=dict(foreach=False, fused=False))
     on_policy = dict(n_steps=N_STEPS, batch_size=BATCH_SIZE, n_epochs=N_EPOCHS, seed=seed, device="cpu")
@@ -233,7 +238,8 @@ def markdown(results: Dict[str, Any]) -> str:
         f"{machine['load_end'][0]:.1f} at the end; commit {results['commit']}).",
         "",
         f"Battle: `make_battle_vec_env(n_envs={N_ENVS}, n_agents={N_AGENTS}, n_opponents={N_OPPONENTS}, map_size={MAP_SIZE})`"
-        f", random opponent. PPO rows: n_steps {N_STEPS}, batch {BATCH_SIZE}, {N_EPOCHS} epochs, "
+        f", opponent `{results['settings'].get('opponent', 'random')}` (the baseline asks it copy by copy, the fast path "
+        "once per step for all copies). PPO rows: n_steps {N_STEPS}, batch {BATCH_SIZE}, {N_EPOCHS} epochs, "
         f"{results['settings']['rollouts']} timed rollouts after one warm-up rollout. DGN: the reference replay ratio "
         "(every third step stored, one 128-group update per stored joint transition); DQN: batch 256 every 4 env calls "
         "(the battle-8v8 preset); both time 24 x rollouts env calls after 24 warm-up calls. Agent-steps per wall-clock "
@@ -314,7 +320,11 @@ def main(argv: List[str] = None) -> Dict[str, Any]:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--no-mpe", action="store_true", help="skip the simple_spread rows")
     parser.add_argument("--no-write", action="store_true", help="print only, do not write benchmarks/results")
+    parser.add_argument("--opponent", default=OPPONENT, choices=["dqn", "random", "scripted"],
+                        help="the battle's opponent team (default: the frozen DQN team the reproduction trains against)")
     args = parser.parse_args(argv)
+    global OPPONENT
+    OPPONENT = args.opponent
 
     import subprocess
 
@@ -333,7 +343,7 @@ def main(argv: List[str] = None) -> Dict[str, Any]:
         machine=dict(platform=platform.platform(), cpu_count=os.cpu_count(), cpu_flags=cpu_flags(),
                      python=platform.python_version(), torch=th.__version__,
                      stable_baselines3=stable_baselines3.__version__, load_start=list(load_start), load_end=list(load_end)),
-        settings=dict(rollouts=args.rollouts, repeats=args.repeats, seed=args.seed),
+        settings=dict(rollouts=args.rollouts, repeats=args.repeats, seed=args.seed, opponent=args.opponent),
         runs=dict(battle=battle, mpe=mpe),
         summary=summarise(battle, mpe, costs),
     )

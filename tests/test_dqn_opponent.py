@@ -283,9 +283,13 @@ def test_act_batch_matches_act_team_by_team_and_falls_back_on_other_networks():
         for n in (5, 0, 8)
     ]
     expected = [opponent.act(team_inputs) for opponent, team_inputs in zip(opponents, inputs)]
-    batched = DQNOpponent.act_batch(opponents, inputs)
+    batched = DQNOpponent.act_batch(opponents, inputs)  # two maps: mirrored team by team
     assert [a.shape for a in batched] == [(5,), (0,), (8,)]
     for a, b in zip(batched, expected):
+        np.testing.assert_array_equal(a, b)
+    opponents[2].reset(np.random.default_rng(0), 12)  # one map: mirrored in one go
+    expected[2] = opponents[2].act(inputs[2])
+    for a, b in zip(DQNOpponent.act_batch(opponents, inputs), expected):
         np.testing.assert_array_equal(a, b)
     # a team on its own network is asked on its own: same actions, no mixing of weights
     other = DQNOpponent.__new__(DQNOpponent)

@@ -16,6 +16,7 @@ The registry entry ``"dqn"`` of :data:`~sb3_coolman.envs.opponents.OPPONENT_REGI
 :func:`make_dqn_opponent`, so this module is imported at the first ``opponent="dqn"``, never before.
 """
 
+import functools
 import json
 import math
 import weakref
@@ -96,19 +97,38 @@ def mirror_observations(observations: np.ndarray, map_size: int) -> np.ndarray:
     :param map_size: side of the map.
     :return: the mirrored observations.
     """
-    # (n, rows=y, cols=x, channels): reverse the columns of the local view channels
-    mirrored = observations[:, :, ::-1, :].copy()
-    view_width = observations.shape[2]
-    source = minimap_column_permutation(map_size, view_width)
+    source_columns, channels, empty_columns = _mirror_gather(map_size, observations.shape[2], observations.shape[3])
+    # one gather (n, rows=y, cols=x, channels) -> (n, y, mirrored x, channels): the local view channels' columns are
+    # reversed; the minimap is in map coordinates, not centred on the unit, so its columns are remapped instead
+    mirrored = observations[:, :, source_columns, channels]
     for channel in MINIMAP_CHANNELS:
-        # the minimap is in map coordinates, not centred on the unit: remap its columns instead of reversing them
-        remapped = np.zeros_like(observations[..., channel])
-        valid = source >= 0
-        remapped[:, :, valid] = observations[:, :, source[valid], channel]
-        mirrored[..., channel] = remapped
+        mirrored[:, :, empty_columns, channel] = 0.0
     # x / map_size -> (map_size - 1 - x) / map_size
     mirrored[..., X_POSITION_CHANNEL] = (map_size - 1) / map_size - observations[..., X_POSITION_CHANNEL]
     return mirrored
+
+
+@functools.lru_cache(maxsize=64)
+def _mirror_gather(map_size: int, view_width: int, n_channels: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """
+    The indices of :func:`mirror_observations`' gather.
+
+    Shapes:
+        - source columns, channels: (view_width, n_channels) int, the source column and channel of every
+          destination column and channel
+        - empty columns: (view_width,) bool, destination columns of the minimap that no source column maps to
+
+    :param map_size: side of the map.
+    :param view_width: width of the observation.
+    :param n_channels: channels of the observation.
+    :return: source columns, channels, empty minimap columns.
+    """
+    source_columns = np.repeat((view_width - 1 - np.arange(view_width))[:, None], n_channels, axis=1)
+    minimap_source = minimap_column_permutation(map_size, view_width)
+    for channel in MINIMAP_CHANNELS:
+        source_columns[:, channel] = np.maximum(minimap_source, 0)
+    channels = np.repeat(np.arange(n_channels)[None, :], view_width, axis=0)
+    return source_columns, channels, minimap_source < 0
 
 
 class FrozenQNetwork(nn.Module):
@@ -309,21 +329,31 @@ class DQNOpponent(Opponent):
         first = opponents[0]
         if any(not isinstance(o, DQNOpponent) or o.q_network is not first.q_network for o in opponents):
             return super().act_batch(opponents, inputs)
-        observations = [o._network_observations(team_inputs) for o, team_inputs in zip(opponents, inputs)]
-        # (sum n_i, 21) Q-values of all teams' units -> one (n_i, 21) block per team
-        q_values = first.q_values(np.concatenate(observations)) if any(len(v) for v in observations) else None
+        # teams on one map in one frame (a vec env's copies) are also mirrored in one go
+        mirror_together = first.mirror and all(o.mirror and o.map_size == first.map_size for o in opponents)
+        observations = [
+            o._network_observations(team_inputs, mirror=not mirror_together) for o, team_inputs in zip(opponents, inputs)
+        ]
+        # (sum n_i, 13, 13, 9) all teams' units, team after team
+        batch = np.concatenate(observations)
+        if mirror_together and len(batch):
+            batch = first._mirrored(batch)
+        # (sum n_i, 21) Q-values -> one (n_i, 21) block per team
+        q_values = first.q_values(batch) if len(batch) else None
         ends = np.cumsum([len(v) for v in observations])
         return [
             o._battle_actions(q_values[end - len(v) : end]) if len(v) else np.zeros(0, dtype=np.int64)
             for o, v, end in zip(opponents, observations, ends)
         ]
 
-    def _network_observations(self, inputs: OpponentInputs) -> np.ndarray:
+    def _network_observations(self, inputs: OpponentInputs, mirror: bool = True) -> np.ndarray:
         """
         Shapes:
-            - return: (inputs.n_units, 13, 13, 9) float32, mirrored into the red frame when ``mirror``
+            - return: (inputs.n_units, 13, 13, 9) float32, mirrored into the red frame when ``mirror`` and
+              ``self.mirror``
 
         :param inputs: the team's inputs.
+        :param mirror: apply the opponent's mirror here (``False``: the caller mirrors).
         :return: the observations as the network takes them.
         """
         if inputs.n_units == 0:
@@ -334,11 +364,16 @@ class DQNOpponent(Opponent):
             raise ValueError(
                 f"The DQN opponent takes observations of shape (n, {', '.join(map(str, expected))}), got {observations.shape}."
             )
-        if self.mirror:
-            if self.map_size is None:
-                raise ValueError("DQNOpponent.reset(rng, map_size) must be called before act() when mirror=True.")
-            observations = mirror_observations(observations, self.map_size)
-        return observations
+        return self._mirrored(observations) if mirror and self.mirror else observations
+
+    def _mirrored(self, observations: np.ndarray) -> np.ndarray:
+        """
+        :param observations: (n, 13, 13, 9) blue observations.
+        :return: them in the red frame the network was trained in.
+        """
+        if self.map_size is None:
+            raise ValueError("DQNOpponent.reset(rng, map_size) must be called before act() when mirror=True.")
+        return mirror_observations(observations, self.map_size)
 
     def _battle_actions(self, q_values: np.ndarray) -> np.ndarray:
         """
