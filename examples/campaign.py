@@ -44,10 +44,12 @@ Where things go:
 Running: at most ``--parallel`` (default 2) children at a time, ``examples/train.py --num-threads 1`` each (one torch
 thread per training, measured best when trainings share the machine). A run folder with a model and no ``done.json``
 is continued with ``train.py --resume`` (SIGTERM'd runs save a checkpoint; a ``kill -9`` leaves the latest
-checkpoint); one without a readable model (killed before its first save) is started again. Each run has a ``lock``
-file with the runner's and its child's PIDs: a second runner skips runs whose lock names a live process, and takes
-over the locks of dead ones. SIGTERM or SIGINT to the runner is forwarded to its children (each in its own session,
-so a terminal's Ctrl-C reaches them once, through the runner); it waits for them to save and exits with 143 or 130.
+checkpoint; off-policy runs, DQN and DGN, are started with ``--save-replay-buffer`` so that their checkpoints carry
+the replay buffer and a resumed run continues with it); one without a readable model (killed before its first save)
+is started again. Each run has a ``lock`` file with the runner's and its child's PIDs: a second runner skips runs
+whose lock names a live process, and takes over the locks of dead ones. SIGTERM or SIGINT to the runner is forwarded
+to its children (each in its own session, so a terminal's Ctrl-C reaches them once, through the runner); it waits for
+them to save and exits with 143 or 130.
 """
 
 import argparse
@@ -66,6 +68,7 @@ from pathlib import Path
 from typing import Any, Callable, Optional
 
 import yaml
+from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
 
 from sb3_coolman import zoo
 
@@ -424,6 +427,10 @@ def train_command(spec: RunSpec, run_dir: Path, python: str, resume: Optional[Pa
         command += ["--algo", spec.algo, "--env", spec.env, "--seed", str(spec.seed), "-f", str(run_dir),
                     "--eval-freq", str(spec.eval_freq), "--eval-episodes", str(spec.eval_episodes),
                     "--save-freq", str(spec.save_freq)]
+        if issubclass(zoo.get_algo_class(spec.algo), OffPolicyAlgorithm):
+            # checkpoints carry the replay buffer, so that a run resumed in a later sitting does not restart learning
+            # from an empty buffer (DGN's 50k agent transitions: about 0.6 GB per checkpoint)
+            command += ["--save-replay-buffer"]
         if spec.conf is not None:
             command += ["-conf", str(spec.conf)]
         if spec.hyperparams:

@@ -112,6 +112,10 @@ def test_shipped_campaign_files_are_valid():
         status, reason = campaign.run_status(tuned, Path("/nonexistent"))
         assert status == "skip" and "tuning/README.md" in reason
     campaign.load_campaign(EXAMPLES / "campaigns" / "smoke.yml")
+    # off-policy runs carry their replay buffer through checkpoints (resumed in a later sitting with it)
+    for spec in paper.runs:
+        command = campaign.train_command(spec, Path("/runs") / spec.run_id, sys.executable)
+        assert ("--save-replay-buffer" in command) == (spec.algo in ("dgn", "dqn")), spec.run_id
 
 
 # ------------------------------------------------------------------------------------------------------- the plan

@@ -284,6 +284,26 @@ def test_dgn_save_load_round_trip(tmp_path):
     assert bare.predict(obs[:3], deterministic=True)[0].shape == (3,)
 
 
+def test_dgn_replay_buffer_round_trip_and_a_foreign_buffer_is_refused(tmp_path):
+    env = PartnerBitVecEnv(n_copies=2, seed=1)
+    model = make_toy_model(env, learning_starts=50)
+    model.learn(total_timesteps=400)
+    model.save_replay_buffer(tmp_path / "buffer.pkl")
+    loaded = make_toy_model(env, learning_starts=50)
+    loaded.load_replay_buffer(tmp_path / "buffer.pkl")
+    buffer, saved = loaded.replay_buffer, model.replay_buffer
+    assert isinstance(buffer, GroupReplayBuffer) and (buffer.pos, buffer.full) == (saved.pos, saved.full) and buffer.pos > 0
+    np.testing.assert_array_equal(buffer.observations, saved.observations)
+    np.testing.assert_array_equal(buffer.neighbors, saved.neighbors)
+    loaded.learn(total_timesteps=100, reset_num_timesteps=False)  # trains on the loaded transitions at once
+    # a buffer of groups of another size
+    other = make_toy_model(PartnerBitVecEnv(n_copies=1, seed=1), learning_starts=50)
+    other.learn(total_timesteps=100)
+    other.save_replay_buffer(tmp_path / "other.pkl")
+    with pytest.raises(ValueError, match="n_groups=1, the model's 2"):
+        loaded.load_replay_buffer(tmp_path / "other.pkl")
+
+
 def test_dgn_predict_layouts_and_errors():
     env = PartnerBitVecEnv(n_copies=2, seed=2)
     model = make_toy_model(env)

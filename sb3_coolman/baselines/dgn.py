@@ -6,6 +6,8 @@ Faithful to the authors' code (https://github.com/PKU-RL/DGN): ``Battle/multi_ba
 this implementation differs, the docstring of :class:`DGN` says so.
 """
 
+import io
+import pathlib
 from copy import deepcopy
 from typing import Any, ClassVar, Optional, TypeVar, Union
 
@@ -14,6 +16,7 @@ import torch as th
 from gymnasium import spaces
 from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
 from stable_baselines3.common.policies import BasePolicy
+from stable_baselines3.common.save_util import load_from_pkl
 from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedule
 from stable_baselines3.common.utils import LinearSchedule, polyak_update
 from stable_baselines3.common.vec_env import VecEnv
@@ -284,6 +287,30 @@ class DGN(CheckedLoadMixin, BattleCounterMixin, OffPolicyAlgorithm):
         )
         # CooLMAN: the encoders' autocast (a run-time setting: the weights stay float32)
         self.policy.set_precision(resolve_precision(self.precision, self.device))
+
+    def load_replay_buffer(self, path: Union[str, pathlib.Path, io.BufferedIOBase], truncate_last_traj: bool = True) -> None:
+        """
+        Load a replay buffer saved by :meth:`save_replay_buffer` (a resumed run continues with the transitions it had).
+
+        :param path: the pickled :class:`GroupReplayBuffer`.
+        :param truncate_last_traj: unused (no ``HerReplayBuffer``); kept for the SB3 signature.
+        :raises ValueError: when the file holds another kind of buffer, or one whose groups or spaces differ from the
+            model's (a buffer of another env).
+        """
+        # CooLMAN: SB3 accepts only ReplayBuffer subclasses; DGN's buffer stores whole groups
+        buffer = load_from_pkl(path, self.verbose)
+        if not isinstance(buffer, GroupReplayBuffer):
+            raise ValueError(f"{path} holds a {type(buffer).__name__}, not DGN's GroupReplayBuffer.")
+        current = self.replay_buffer
+        if current is not None:
+            for name in ("n_groups", "n_agents", "neighborhood_size", "obs_shape"):
+                if getattr(buffer, name) != getattr(current, name):
+                    raise ValueError(
+                        f"The replay buffer {path} has {name}={getattr(buffer, name)}, the model's {getattr(current, name)}: "
+                        "it was saved with another env or n_neighbors; train without it or with the run's own settings."
+                    )
+        buffer.device = self.device
+        self.replay_buffer = buffer
 
     def set_env(self, env: GymEnv, force_reset: bool = True) -> None:
         """
