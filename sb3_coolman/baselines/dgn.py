@@ -18,7 +18,7 @@ from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
 from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.save_util import load_from_pkl
 from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedule
-from stable_baselines3.common.utils import LinearSchedule, polyak_update
+from stable_baselines3.common.utils import LinearSchedule
 from stable_baselines3.common.vec_env import VecEnv
 
 from sb3_coolman.baselines.dgn_buffers import GroupReplayBuffer, GroupReplayBufferSamples
@@ -428,7 +428,10 @@ class DGN(CheckedLoadMixin, BattleCounterMixin, OffPolicyAlgorithm):
             th.nn.utils.clip_grad_norm_(self.policy.q_net.parameters(), self.max_grad_norm)
             self.policy.optimizer.step()
             # The reference soft-updates every module of the target after every training step.
-            polyak_update(self.policy.q_net.parameters(), self.policy.q_net_target.parameters(), self.tau)
+            # CooLMAN: one multi-tensor lerp, phi + tau (theta - phi), instead of SB3's polyak_update loop of two ops
+            # per tensor (DGN soft-updates after every one of its many small updates)
+            with th.no_grad():
+                th._foreach_lerp_(list(self.policy.q_net_target.parameters()), list(self.policy.q_net.parameters()), self.tau)
             losses.append(loss.item())
             td_losses.append(td_loss.item())
             kl_losses.append(kl_loss.item())

@@ -201,4 +201,6 @@ class GroupReplayBuffer(BaseBuffer):
             self.alive[step_inds, group_inds],
             next_alive,
         )
-        return GroupReplayBufferSamples(*tuple(map(self.to_torch, data)))
+        # CooLMAN: the fancy-indexed arrays are fresh copies, so the tensors share their memory (SB3's to_torch copies
+        # once more, 1024 observations twice per update)
+        return GroupReplayBufferSamples(*(th.as_tensor(array, device=self.device) for array in data))
