@@ -314,6 +314,7 @@ def cpu_flags() -> str:
 
 
 def main(argv: List[str] = None) -> Dict[str, Any]:
+    global OPPONENT
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--rollouts", type=int, default=2, help="timed rollouts per run")
     parser.add_argument("--repeats", type=int, default=3, help="timed runs per cell (median reported)")
@@ -323,7 +324,6 @@ def main(argv: List[str] = None) -> Dict[str, Any]:
     parser.add_argument("--opponent", default=OPPONENT, choices=["dqn", "random", "scripted"],
                         help="the battle's opponent team (default: the frozen DQN team the reproduction trains against)")
     args = parser.parse_args(argv)
-    global OPPONENT
     OPPONENT = args.opponent
 
     import subprocess
