@@ -24,6 +24,7 @@ MPE ``simple_spread``, N = 3, 8 copies) where the group critic's small ops, not 
 against SB3 PPO with the same networks, batch and one thread. Usage::
 
     python benchmarks/bench_train.py                   # writes benchmarks/results/bench_train.{md,json}
+    python benchmarks/bench_train.py --opponent random     # the battle alone: bench_train_random_opponent.{md,json}
     python benchmarks/bench_train.py --repeats 1 --no-write
 """
 
@@ -45,7 +46,8 @@ N_SLOTS = N_ENVS * N_AGENTS
 CONFIGS = ["CoolmanPPO", "PPO separate encoders", "PPO shared encoder", "DGN", "DQN"]
 MODES = {"fp32, 1 thread": ("fp32", 1), "fast, 1 thread": ("auto", 1), "fast, 2 threads": ("auto", 2)}
 #: the opponent team of the battle rows (``--opponent``)
-OPPONENT = "dqn"
+OPPONENT_DEFAULT = "dqn"
+OPPONENT = OPPONENT_DEFAULT
 #: PPO-style hyperparameters of the battle rows (batch and epochs as the battle-8v8 presets; shorter rollouts)
 N_STEPS, BATCH_SIZE, N_EPOCHS = 64, 512, 4
 
@@ -239,7 +241,7 @@ def markdown(results: Dict[str, Any]) -> str:
         "",
         f"Battle: `make_battle_vec_env(n_envs={N_ENVS}, n_agents={N_AGENTS}, n_opponents={N_OPPONENTS}, map_size={MAP_SIZE})`"
         f", opponent `{results['settings'].get('opponent', 'random')}` (the baseline asks it copy by copy, the fast path "
-        "once per step for all copies). PPO rows: n_steps {N_STEPS}, batch {BATCH_SIZE}, {N_EPOCHS} epochs, "
+        f"once per step for all copies). PPO rows: n_steps {N_STEPS}, batch {BATCH_SIZE}, {N_EPOCHS} epochs, "
         f"{results['settings']['rollouts']} timed rollouts after one warm-up rollout. DGN: the reference replay ratio "
         "(every third step stored, one 128-group update per stored joint transition); DQN: batch 256 every 4 env calls "
         "(the battle-8v8 preset); both time 24 x rollouts env calls after 24 warm-up calls. Agent-steps per wall-clock "
@@ -351,8 +353,10 @@ def main(argv: List[str] = None) -> Dict[str, Any]:
     print(report)
     if not args.no_write:
         RESULTS_DIR.mkdir(parents=True, exist_ok=True)
-        (RESULTS_DIR / "bench_train.json").write_text(json.dumps(results, indent=2) + "\n")
-        (RESULTS_DIR / "bench_train.md").write_text(report)
+        # the default opponent's results under the plain name, another opponent's beside them
+        stem = "bench_train" if args.opponent == OPPONENT_DEFAULT else f"bench_train_{args.opponent}_opponent"
+        (RESULTS_DIR / f"{stem}.json").write_text(json.dumps(results, indent=2) + "\n")
+        (RESULTS_DIR / f"{stem}.md").write_text(report)
     return results
 
 
