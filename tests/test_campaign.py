@@ -275,3 +275,49 @@ def test_git_commit_commits_the_runs_results_folder_only(tmp_path):
     assert git("log", "--format=%s") == "campaign tiny: a_s0\n"
     assert git("show", "--name-only", "--format=").split() == ["docs/results/a_s0/run.json"]
     assert "A  other.txt" in git("status", "--short")  # still staged, not swept into the commit
+
+
+def test_ship_pretrained_exports_the_best_finished_seed(tmp_path):
+    from sb3_coolman import pretrained
+    from sb3_coolman.coolman import CoolmanPPO
+
+    ship_spec = importlib.util.spec_from_file_location("sb3_coolman_examples_ship", EXAMPLES / "ship_pretrained.py")
+    ship = importlib.util.module_from_spec(ship_spec)
+    ship_spec.loader.exec_module(ship)
+    result = run_campaign(write_campaign(tmp_path), tmp_path)
+    assert result.returncode == 0, result.stdout + result.stderr
+    # a second finished seed: the first's run and results, its respawn mean reward raised above the first's
+    import shutil
+
+    runs, results = tmp_path / "runs", tmp_path / "results"
+    shutil.copytree(runs / "coolman_s0", runs / "coolman_s1")
+    shutil.copytree(results / "coolman_s0", results / "coolman_s1")
+    evaluation = results / "coolman_s1" / "evaluation.csv"
+    rows = ship.evaluation_rows(evaluation)
+    for row in rows:
+        if row["respawn"] == "True":
+            row["mean_reward"] = str(float(row["mean_reward"]) + 1.0)
+    with open(evaluation, "w", newline="") as file:
+        writer = ship.csv.DictWriter(file, fieldnames=list(rows[0]))
+        writer.writeheader()
+        writer.writerows(rows)
+    path = write_campaign(tmp_path, defaults={"seeds": [0, 1], "n_timesteps": 96, "eval_freq": 48, "eval_episodes": 1,
+                                              "save_freq": 48, "env_kwargs": TINY_ENV})
+    common = [str(path), "coolman-battle-8v8", "--runs-dir", str(runs), "--results-dir", str(results)]
+    out = tmp_path / "shipped"
+    assert ship.main([*common, "--dry-run", "--output-dir", str(out)]) == 0 and not out.exists()
+    assert ship.main([*common, "--output-dir", str(out)]) == 0
+    spec = json.loads((out / "coolman_battle_8v8.json").read_text())
+    assert spec["source"]["run"] == "coolman_s1" and spec["source"]["seed"] == 1
+    assert spec["evaluation"]["chosen_by"].startswith("the best mean_reward with respawn")
+    assert set(spec["evaluation"]["candidates"]) == {"0", "1"} and len(spec["evaluation"]["rows"]) == 2
+    # the shipped actor acts as the run's model, greedily
+    model = CoolmanPPO.load(runs / "coolman_s1" / "coolman_ppo" / "battle-8v8_1" / "battle-8v8.zip", device="cpu")
+    team = pretrained.load_actor(out / "coolman_battle_8v8.json")
+    observations = np.random.default_rng(0).uniform(0, 1, (6, *model.observation_space.shape)).astype(np.float32)
+    np.testing.assert_array_equal(team.predict(observations, deterministic=True)[0],
+                                  model.predict(observations, deterministic=True)[0])
+    # a forced seed, and an entry with nothing finished
+    assert ship.main([*common, "--output-dir", str(out), "--seed", "0"]) == 0
+    assert json.loads((out / "coolman_battle_8v8.json").read_text())["source"]["seed"] == 0
+    assert ship.main([*common, "--output-dir", str(out), "--seed", "5"]) == 1

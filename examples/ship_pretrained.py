@@ -1,0 +1,141 @@
+"""
+Ship a campaign's CoolMAN actor as package data (``sb3_coolman.pretrained.load(name)``, ``opponent="coolman"``).
+
+The best finished seed of the name's campaign entry, by its evaluation (``mean_reward`` of the 50 test battles with
+respawn unless told otherwise), is exported with :func:`sb3_coolman.pretrained.export_actor` into
+``sb3_coolman/envs/opponents/`` (actor only, at most 5 MB). Its spec records the run, seed, agent-steps and commit,
+the rule that picked it, its evaluation rows under both protocols and every candidate's value: picking the best of
+the seeds on the test battles is a selection, so the figures of Table 4 are the campaign's over-seed summaries, not
+the shipped actor's. ::
+
+    python examples/ship_pretrained.py examples/campaigns/paper.yml coolman-battle-8v8 --dry-run
+    python examples/ship_pretrained.py examples/campaigns/paper.yml coolman-battle-8v8
+    python examples/ship_pretrained.py examples/campaigns/paper.yml coolman-battle-14v14 --seed 0
+"""
+
+import argparse
+import csv
+import importlib.util
+import json
+import sys
+from pathlib import Path
+from typing import Any, Optional
+
+EXAMPLES = Path(__file__).resolve().parent
+#: the most an actor may weigh as package data
+MAX_WEIGHTS_BYTES = 5 * 1024 * 1024
+#: campaign entry of each shipped CoolMAN name
+DEFAULT_ENTRIES = {"coolman-battle-8v8": "coolman", "coolman-battle-14v14": "coolman_14v14_k4"}
+
+
+def load_campaign_module() -> Any:
+    spec = importlib.util.spec_from_file_location("campaign", EXAMPLES / "campaign.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def evaluation_rows(path: Path) -> list[dict[str, str]]:
+    """:return: the rows of a run's ``evaluation.csv`` (one per protocol)."""
+    with open(path, newline="") as file:
+        return list(csv.DictReader(file))
+
+
+def candidates(campaign_module: Any, campaign: Any, entry: str, runs_dir: Path, results_dir: Path,
+               metric: str, respawn: bool) -> list[dict[str, Any]]:
+    """
+    The entry's finished, evaluated runs with the value that ranks them.
+
+    :return: one dict per run: ``spec``, ``run_dir``, ``value``, ``rows`` (its evaluation rows).
+    """
+    found = []
+    for spec in campaign.entry_runs(entry):
+        run_dir = runs_dir / spec.run_id
+        evaluation = results_dir / spec.run_id / "evaluation.csv"
+        if not (run_dir / campaign_module.DONE).is_file() or not evaluation.is_file():
+            continue
+        rows = evaluation_rows(evaluation)
+        protocol = [row for row in rows if row["respawn"] == str(respawn)]
+        if not protocol or metric not in protocol[0]:
+            raise ValueError(f"{evaluation} has no {metric!r} row with respawn={respawn}.")
+        found.append(dict(spec=spec, run_dir=run_dir, value=float(protocol[0][metric]), rows=rows))
+    return found
+
+
+def main(argv: Optional[list[str]] = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("campaign", help="the campaign YAML file (e.g. examples/campaigns/paper.yml)")
+    parser.add_argument("name", help=f"the pretrained name to write ({', '.join(DEFAULT_ENTRIES)})")
+    parser.add_argument("--entry", default=None, help="the campaign entry (default: the name's, see DEFAULT_ENTRIES)")
+    parser.add_argument("--seed", type=int, default=None, help="ship this seed instead of the best one")
+    parser.add_argument("--metric", default="mean_reward", help="the evaluation column that ranks the seeds")
+    parser.add_argument("--no-respawn", action="store_true", help="rank by the protocol without respawn")
+    parser.add_argument("--runs-dir", default=None, help="the campaign's runs (default: ~/coolman_runs/<name>)")
+    parser.add_argument("--results-dir", default=None, help="its results (default: docs/results/campaign/<name>)")
+    parser.add_argument("--output-dir", default=None,
+                        help="where to write the files (default: the package data folder, sb3_coolman/envs/opponents)")
+    parser.add_argument("--dry-run", action="store_true", help="say what would be shipped, write nothing")
+    args = parser.parse_args(argv)
+
+    from sb3_coolman import pretrained, zoo
+
+    if args.name not in pretrained.PRETRAINED or pretrained.PRETRAINED[args.name]["kind"] != "actor":
+        actors = [name for name, entry in pretrained.PRETRAINED.items() if entry["kind"] == "actor"]
+        parser.error(f"{args.name!r} is not a shipped actor name; one of {actors}")
+    entry = args.entry or DEFAULT_ENTRIES.get(args.name)
+    if entry is None:
+        parser.error(f"--entry is needed for {args.name!r}")
+    campaign_module = load_campaign_module()
+    try:
+        campaign = campaign_module.load_campaign(args.campaign)
+    except campaign_module.CampaignError as error:
+        parser.error(str(error))
+    if entry not in {spec.entry for spec in campaign.runs}:
+        parser.error(f"{entry!r} is not an entry of {args.campaign}")
+    runs_dir = Path(args.runs_dir).expanduser() if args.runs_dir else Path.home() / "coolman_runs" / campaign.name
+    results_dir = (Path(args.results_dir) if args.results_dir
+                   else campaign_module.REPO_ROOT / "docs" / "results" / "campaign" / campaign.name)
+    respawn = not args.no_respawn
+    found = candidates(campaign_module, campaign, entry, runs_dir, results_dir, args.metric, respawn)
+    if args.seed is not None:
+        found = [candidate for candidate in found if candidate["spec"].seed == args.seed]
+    if not found:
+        print(f"Nothing to ship: no finished and evaluated run of {entry}"
+              + ("" if args.seed is None else f" at seed {args.seed}") + f" in {runs_dir} / {results_dir}.")
+        return 1
+    chosen = max(found, key=lambda candidate: candidate["value"])
+    spec = chosen["spec"]
+    model_file = campaign_module.model_path(spec, chosen["run_dir"])
+    protocol = "with respawn" if respawn else "without respawn"
+    rule = (f"seed {args.seed}, as asked" if args.seed is not None else
+            f"the best {args.metric} {protocol} over the finished seeds of {entry}")
+    values = {candidate["spec"].seed: candidate["value"] for candidate in found}
+    print(f"{args.name}: {spec.run_id} ({rule}; {args.metric} by seed: {values}) from {model_file}")
+    if args.dry_run:
+        return 0
+
+    model = zoo.get_algo_class(spec.algo).load(model_file, device="cpu")
+    run_json = results_dir / spec.run_id / "run.json"
+    run = json.loads(run_json.read_text()) if run_json.is_file() else {}
+    files = pretrained.PRETRAINED[args.name]["files"]
+    output_dir = Path(args.output_dir) if args.output_dir else pretrained.DATA_DIR
+    json_path = pretrained.export_actor(model, output_dir / files, dict(
+        source=dict(env=spec.env, campaign=str(Path(args.campaign).name), entry=entry, run=spec.run_id, seed=spec.seed,
+                    agent_steps=int(model.num_timesteps), commit=run.get("commit")),
+        evaluation=dict(chosen_by=rule, candidates={str(seed): value for seed, value in values.items()},
+                        metric=args.metric, rows=chosen["rows"]),
+    ))
+    weights = json_path.with_suffix(".pt")
+    megabytes = weights.stat().st_size / 2**20
+    if weights.stat().st_size > MAX_WEIGHTS_BYTES:
+        weights.unlink()
+        json_path.unlink()
+        print(f"{weights.name} is {megabytes:.1f} MB, over the 5 MB of package data: not shipped.")
+        return 1
+    print(f"Wrote {json_path} and {weights.name} ({megabytes:.1f} MB)"
+          + (f"; pretrained.load({args.name!r}) now returns it." if output_dir == pretrained.DATA_DIR else "."))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
