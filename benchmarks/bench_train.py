@@ -71,13 +71,15 @@ def make_model(name: str, precision: str, seed: int) -> Any:
     from stable_baselines3 import PPO
 
     from sb3_coolman.baselines import DGN, BattleDQN
+    from sb3_coolman.common.precision import fast_adam_kwargs
     from sb3_coolman.common.torch_layers import GridCNN
     from sb3_coolman.coolman import CoolmanPPO
 
     fast = precision != "fp32"
     env = battle_env(seed, batch_opponents=fast)
-    # the baseline is Adam as SB3 builds it (a loop over tensors); the fast path leaves the project's default (fused)
-    baseline_adam = {} if fast else dict(optimizer_kwargs=dict(foreach=False, fused=False))
+    # the baseline is Adam as SB3 builds it (a loop over tensors); the fast path is the project's default (fused), which
+    # the SB3 learners get as ppo.yml/dqn.yml give it to them (optimizer_kwargs=fast_adam_kwargs())
+    baseline_adam = dict(optimizer_kwargs=fast_adam_kwargs("cpu") if fast else dict(foreach=False, fused=False))
     on_policy = dict(n_steps=N_STEPS, batch_size=BATCH_SIZE, n_epochs=N_EPOCHS, seed=seed, device="cpu")
     grid = dict(features_extractor_class=GridCNN, features_extractor_kwargs=dict(precision=precision))
     if name == "CoolmanPPO":

@@ -411,6 +411,14 @@ def test_hyperparameter_parsing():
     assert zoo.parse_policy_kwargs({"features_extractor_class": "sb3_coolman.common.torch_layers.GridCNN"}) == {
         "features_extractor_class": GridCNN
     }
+    # the SB3 baselines' presets ask for the Adam step CoolmanPPO and DGN use (fused where torch has it)
+    from sb3_coolman.common.precision import fast_adam_kwargs
+
+    fast_adam = fast_adam_kwargs("cpu")
+    assert zoo.parse_policy_kwargs("dict(optimizer_kwargs=fast_adam_kwargs())") == {"optimizer_kwargs": fast_adam}
+    for algo in ("ppo", "dqn"):
+        entry, _ = zoo.load_hyperparams(algo, "battle-8v8", EXAMPLES / "hyperparams")
+        assert zoo.parse_policy_kwargs(entry["policy_kwargs"])["optimizer_kwargs"] == fast_adam, algo
     assert [zoo.parse_value(text) for text in ("3", "1e-4", "[64, 64]", "scripted", "lin_0.2", "a/b.zip", "True")] == [
         3, 1e-4, [64, 64], "scripted", "lin_0.2", "a/b.zip", True
     ]

@@ -21,7 +21,7 @@ battle-8v8:
   exploration_initial_eps: 1.0
   exploration_final_eps: 0.05
   max_grad_norm: 10
-  policy_kwargs: "dict(features_extractor_class=GridCNN, features_extractor_kwargs=dict(precision='auto'))"
+  policy_kwargs: "dict(features_extractor_class=GridCNN, features_extractor_kwargs=dict(precision='auto'), optimizer_kwargs=fast_adam_kwargs())"
 
 battle-8v8-paper:
   # Table 3 as written, read for DQN: its epsilon 0.6 is the initial exploration rate (DGN's reference code starts
@@ -41,7 +41,7 @@ battle-8v8-paper:
   exploration_decay: 0.996        # DGN's reference schedule, per battle: 0.6 x 0.996^battle, floored at 0.01
   exploration_initial_eps: 0.6
   exploration_final_eps: 0.01
-  policy_kwargs: "dict(features_extractor_class=GridCNN, features_extractor_kwargs=dict(precision='auto'))"
+  policy_kwargs: "dict(features_extractor_class=GridCNN, features_extractor_kwargs=dict(precision='auto'), optimizer_kwargs=fast_adam_kwargs())"
 
 battle-14v14:
   n_envs: 2                       # 28 slots
@@ -59,4 +59,4 @@ battle-14v14:
   exploration_initial_eps: 1.0
   exploration_final_eps: 0.05
   max_grad_norm: 10
-  policy_kwargs: "dict(features_extractor_class=GridCNN, features_extractor_kwargs=dict(precision='auto'))"
+  policy_kwargs: "dict(features_extractor_class=GridCNN, features_extractor_kwargs=dict(precision='auto'), optimizer_kwargs=fast_adam_kwargs())"

@@ -2,7 +2,8 @@
 # in RL Baselines3 Zoo's format. Same units as coolman_ppo.yml: n_timesteps in learner agent-steps, n_steps per slot.
 # SB3's CnnPolicy (NatureCNN) cannot encode 13 x 13 float views: the MlpPolicy with the project's GridCNN is used.
 # share_features_extractor=False gives the critic its own encoder, as CoolmanPPO's critic has, so that the two differ
-# only in the critic's view of the team.
+# only in the critic's view of the team. GridCNN(precision='auto') and optimizer_kwargs=fast_adam_kwargs() (fused Adam)
+# give it the fast path CoolmanPPO has by default.
 
 battle-8v8:
   # The same settings as coolman_ppo.yml's battle-8v8, so that the comparison is about the critic only.
@@ -19,7 +20,7 @@ battle-8v8:
   ent_coef: 0.01
   vf_coef: 0.5
   max_grad_norm: 0.5
-  policy_kwargs: "dict(features_extractor_class=GridCNN, features_extractor_kwargs=dict(precision='auto'), share_features_extractor=False)"
+  policy_kwargs: "dict(features_extractor_class=GridCNN, features_extractor_kwargs=dict(precision='auto'), optimizer_kwargs=fast_adam_kwargs(), share_features_extractor=False)"
 
 battle-8v8-paper:
   # The paper trains every model with Table 3's settings.
@@ -31,7 +32,7 @@ battle-8v8-paper:
   gamma: 0.96
   learning_rate: !!float 0.9e-5
   clip_range: 0.6
-  policy_kwargs: "dict(features_extractor_class=GridCNN, features_extractor_kwargs=dict(precision='auto'), share_features_extractor=False)"
+  policy_kwargs: "dict(features_extractor_class=GridCNN, features_extractor_kwargs=dict(precision='auto'), optimizer_kwargs=fast_adam_kwargs(), share_features_extractor=False)"
 
 battle-14v14:
   n_envs: 2
@@ -47,7 +48,7 @@ battle-14v14:
   ent_coef: 0.01
   vf_coef: 0.5
   max_grad_norm: 0.5
-  policy_kwargs: "dict(features_extractor_class=GridCNN, features_extractor_kwargs=dict(precision='auto'), share_features_extractor=False)"
+  policy_kwargs: "dict(features_extractor_class=GridCNN, features_extractor_kwargs=dict(precision='auto'), optimizer_kwargs=fast_adam_kwargs(), share_features_extractor=False)"
 
 # --- PettingZoo envs through sb3_coolman.envs.make_parallel_vec_env (zoo.PARALLEL_ENV_IDS; examples/train.py only) ---
 
@@ -81,4 +82,4 @@ battle-v4-selfplay:
   ent_coef: 0.01
   vf_coef: 0.5
   max_grad_norm: 0.5
-  policy_kwargs: "dict(features_extractor_class=GridCNN, features_extractor_kwargs=dict(precision='auto'), share_features_extractor=False)"
+  policy_kwargs: "dict(features_extractor_class=GridCNN, features_extractor_kwargs=dict(precision='auto'), optimizer_kwargs=fast_adam_kwargs(), share_features_extractor=False)"

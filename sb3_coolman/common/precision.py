@@ -155,7 +155,7 @@ def _fused_adam_works(device_type: str) -> bool:
     return True
 
 
-def fast_adam_kwargs(device: Union[th.device, str]) -> dict[str, Any]:
+def fast_adam_kwargs(device: Union[th.device, str] = "cpu") -> dict[str, Any]:
     """
     Optimizer keyword arguments for the fastest Adam step torch offers on ``device``: ``fused=True`` where torch
     has a fused Adam kernel for it (CUDA; CPU since torch 2.4), else ``foreach=True`` (one multi-tensor kernel

@@ -40,10 +40,13 @@ def _eval_namespace() -> dict[str, Any]:
     import torch as th
     from torch import nn
 
+    from sb3_coolman.common.precision import fast_adam_kwargs
     from sb3_coolman.common.torch_layers import GridCNN
 
+    # fast_adam_kwargs: SB3's PPO/DQN get the Adam step CoolmanPPO and DGN use ("optimizer_kwargs=fast_adam_kwargs()")
     return {"__builtins__": {}, "dict": dict, "list": list, "tuple": tuple, "float": float, "int": int,
-            "True": True, "False": False, "None": None, "nn": nn, "th": th, "torch": th, "GridCNN": GridCNN}
+            "True": True, "False": False, "None": None, "nn": nn, "th": th, "torch": th, "GridCNN": GridCNN,
+            "fast_adam_kwargs": fast_adam_kwargs}
 
 
 
