@@ -553,3 +553,28 @@ def test_settings_record_is_checked_on_resume(tmp_path):
     with pytest.raises(ValueError, match="include"):
         check_study_settings(study, cheap_settings(include=("ent_coef",)))
     assert study.user_attrs["sb3_coolman_settings"]["n_timesteps"] == settings.n_timesteps
+
+
+@pytest.mark.parametrize("eval_respawn", [True, False])
+def test_trials_are_scored_under_the_chosen_protocol(tmp_path, monkeypatch, eval_respawn):
+    """Table 4's protocol (respawn) by default; the settings record it, so a study cannot mix the two."""
+    _require_real_pieces()
+    import sb3_coolman.evaluation as evaluation
+
+    protocols = []
+    real_evaluate = evaluation.evaluate_battle
+
+    def recording_evaluate(*args, **kwargs):
+        protocols.append(kwargs["respawn"])
+        return real_evaluate(*args, **kwargs)
+
+    monkeypatch.setattr(evaluation, "evaluate_battle", recording_evaluate)
+
+    def trainer(entry, settings, report, seed):
+        return train_and_evaluate(entry, settings, report, seed)
+
+    settings = real_settings(eval_respawn=eval_respawn)
+    assert settings.to_record()["eval_respawn"] is eval_respawn and ObjectiveSettings().eval_respawn
+    with one_torch_thread():
+        study = run_study(settings, StudyConfig(study_name="protocol", run_folder=tmp_path, n_trials=1), trainer=trainer)
+    assert n_finished(study) == 1 and protocols == [eval_respawn] * 2

@@ -12,7 +12,8 @@ Tune CoolmanPPO on the battle with Optuna: the neighbourhood size K, the clip ra
 Each trial trains for ``--n-timesteps`` learner agent-steps, from the base hyperparameters
 (``examples/hyperparams/coolman_ppo.yml`` or ``-conf FILE``) with the sampled values merged in, and is evaluated
 ``--n-evaluations`` times (the paper's mean reward per agent and step over ``--eval-episodes`` battles, greedy
-actions, no respawn, against the env id's opponent; the same battles for every trial); the median pruner stops bad
+actions, with respawn as in Table 4 unless ``--eval-protocol no-respawn``, against the env id's opponent; the same
+battles for every trial); the median pruner stops bad
 trials after a third of their evaluations, and a diverging trial is pruned. As in RL Zoo, ``--n-trials`` is what this
 worker runs, and ``--max-total-trials`` caps the study over all workers and runs (finished, running and queued trials).
 
@@ -56,6 +57,9 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--n-evaluations", type=int, default=4, help="evaluations per trial, reported to the pruner")
     parser.add_argument("--eval-episodes", type=int, default=5, help="battles per evaluation (default: 5)")
     parser.add_argument("--eval-stochastic", action="store_true", help="sample actions during evaluation")
+    parser.add_argument("--eval-protocol", choices=["respawn", "no-respawn"], default="respawn",
+                        help="evaluation battles with respawn (default, Table 4's protocol: 500 steps of fighting) or "
+                             "ending at a wipe-out")
     parser.add_argument("--storage", default=None,
                         help="postgresql://user:password@host:port/db for workers on several machines (any SQLAlchemy "
                              "URL); default: the embedded SQLite file <run folder>/study.db")
@@ -168,6 +172,7 @@ def main(argv: Optional[list[str]] = None) -> int:
         env_kwargs=args.env_kwargs,
         include=include,
         deterministic_eval=not args.eval_stochastic,
+        eval_respawn=args.eval_protocol == "respawn",
         seed=None if args.seed < 0 else args.seed,
         device=args.device,
         verbose=args.verbose,

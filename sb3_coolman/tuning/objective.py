@@ -67,6 +67,9 @@ class ObjectiveSettings:
     :param include: optional search dimensions (see :data:`sb3_coolman.tuning.samplers.OPTIONAL_PARAMS`).
     :param algo: the algorithm (a key of :data:`sb3_coolman.zoo.ALGOS`).
     :param deterministic_eval: evaluate the greedy policy (the project's convention) rather than sampling.
+    :param eval_respawn: evaluate in battles with respawn (Table 4's protocol: every battle lasts ``max_cycles``
+        steps, so the mean reward counts a whole battle's fighting); ``False``: battles end at a wipe-out, where the
+        corrected mean reward of teams that lose fast to the DQN team is close to 0 for every trial.
     :param seed: base seed; trial ``n`` trains with ``seed + n`` (a retried trial with its original number's seed).
     :param device: torch device for the model.
     :param verbose: SB3 verbosity of the trials' models.
@@ -81,6 +84,7 @@ class ObjectiveSettings:
     include: Sequence[str] = ()
     algo: str = DEFAULT_ALGO
     deterministic_eval: bool = True
+    eval_respawn: bool = True
     seed: Optional[int] = 0
     device: str = "auto"
     verbose: int = 0
@@ -133,6 +137,7 @@ class ObjectiveSettings:
             "n_evaluations": int(self.n_evaluations),
             "eval_episodes": int(self.eval_episodes),
             "deterministic_eval": bool(self.deterministic_eval),
+            "eval_respawn": bool(self.eval_respawn),
             "include": list(self.include),
             "base_hyperparams": to_yaml_value(self.base_hyperparams),
             "battle_kwargs": to_yaml_value(self.battle_kwargs),
@@ -309,8 +314,8 @@ def train_and_evaluate(
     """
     Train the configured algorithm (CoolmanPPO by default) on the battle for ``settings.n_timesteps`` agent-steps and
     return its final mean reward (the paper's: per agent and step, averaged over battles), evaluated with
-    :func:`sb3_coolman.evaluation.evaluate_battle` (greedy actions, no respawn, ``settings.eval_episodes`` battles
-    against the configured opponent).
+    :func:`sb3_coolman.evaluation.evaluate_battle` (greedy actions, with respawn unless ``settings.eval_respawn`` is
+    false, ``settings.eval_episodes`` battles against the configured opponent).
 
     :param entry: the trial's RL Zoo entry (see :func:`trial_entry`).
     :param settings: the study's settings.
@@ -336,7 +341,7 @@ def train_and_evaluate(
             model,
             n_episodes=settings.eval_episodes,
             deterministic=settings.deterministic_eval,
-            respawn=False,
+            respawn=settings.eval_respawn,
             seed=eval_seed,
             return_episodes=False,
             **{key: value for key, value in battle_kwargs.items() if key != "respawn"},
