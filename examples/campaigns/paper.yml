@@ -54,6 +54,12 @@ runs:
     algo: coolman_ppo
     hyperparams:
       policy_kwargs: "dict(k_neighbors=4, n_channels=3, position_channels=(7, 8))"
+  # --- The death rule at the full budget: CoolMAN without it (a death does not end the unit's return) ----------------
+  - name: coolman_nodeath
+    label: CoolMAN, deaths do not end returns
+    algo: coolman_ppo
+    env_kwargs:
+      death_ends_return: false
   # --- Table 1: the 14 v 14 model, trained with K = 4 (coolman_ppo.yml's battle-14v14 entry) ----------------------
   - name: coolman_14v14_k4
     label: CoolMAN 14v14 K=4
