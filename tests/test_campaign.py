@@ -4,6 +4,7 @@ forwarding and the aggregation over seeds. The runs are tiny (2 v 2 on a 6 x 6 m
 agent-steps), so each training or evaluation child takes seconds.
 """
 
+import csv
 import importlib.util
 import json
 import os
@@ -321,3 +322,28 @@ def test_ship_pretrained_exports_the_best_finished_seed(tmp_path):
     assert ship.main([*common, "--output-dir", str(out), "--seed", "0"]) == 0
     assert json.loads((out / "coolman_battle_8v8.json").read_text())["source"]["seed"] == 0
     assert ship.main([*common, "--output-dir", str(out), "--seed", "5"]) == 1
+
+
+def test_table4_script_aggregates_over_seeds_and_lists_what_is_pending(tmp_path):
+    spec = importlib.util.spec_from_file_location("results_campaign_tables",
+                                                  EXAMPLES.parent / "scripts" / "results_campaign_tables.py")
+    tables = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(tables)
+    assert tables.main(["--campaign-results", str(tmp_path)]) == 1  # nothing evaluated yet
+    columns = ["entry", "seed", "respawn"] + [column for _, column, _, _ in tables.ROWS]
+    rows = []
+    for entry, seed, mean_reward in (("coolman", 0, 0.1), ("coolman", 1, 0.3), ("dqn", 0, 0.2)):
+        for respawn in (True, False):
+            rows.append(dict(entry=entry, seed=seed, respawn=respawn, mean_reward=mean_reward, hits_total=10 * seed,
+                             expired_total=5, kd_ratio=2.0, win_rate=0.5, survivors=8, episode_length=500))
+    with open(tmp_path / "runs.csv", "w", newline="") as file:
+        writer = csv.DictWriter(file, fieldnames=columns)
+        writer.writeheader()
+        writer.writerows(rows)
+    assert tables.main(["--campaign-results", str(tmp_path)]) == 0
+    text = (tmp_path / "table4.md").read_text()
+    low, high = stats.t.interval(0.95, 1, loc=0.2, scale=stats.sem([0.1, 0.3]))
+    assert f"| Mean reward (paper's) | 0.200 [{low:.3f}, {high:.3f}] (0.100, 0.300) | 0.200 (1 seed) |" in text
+    assert "| Hit (total, 50 battles) | 5 [0, " in text  # a count's interval is cut at 0
+    assert text.count("Not finished yet: CoolMAN (tuned), DGN, independent PPO.") == 2
+    assert "| Mean reward (paper's) | 1.14 | 0.76 | -0.015 |" in text
