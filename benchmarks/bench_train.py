@@ -112,7 +112,10 @@ def timed_learn(model: Any, warmup: int, total: int) -> Dict[str, float]:
 
 def steps_of(name: str, rollouts: int) -> tuple[int, int]:
     """(warm-up, timed) agent-steps of a configuration: whole rollouts for PPO, multiples of 3 env calls off-policy."""
-    if name in ("DGN", "DQN"):
+    if name == "DQN":
+        # 8 x DGN's window: DQN's 24 x rollouts env calls took under a second, too short to time on a shared machine
+        return 24 * N_SLOTS, rollouts * 8 * 24 * N_SLOTS
+    if name == "DGN":
         return 24 * N_SLOTS, rollouts * 24 * N_SLOTS
     return N_STEPS * N_SLOTS, rollouts * N_STEPS * N_SLOTS
 
@@ -246,8 +249,8 @@ def markdown(results: Dict[str, Any]) -> str:
         f"once per step for all copies). PPO rows: n_steps {N_STEPS}, batch {BATCH_SIZE}, {N_EPOCHS} epochs, "
         f"{results['settings']['rollouts']} timed rollouts after one warm-up rollout. DGN: the reference replay ratio "
         "(every third step stored, one 128-group update per stored joint transition); DQN: batch 256 every 4 env calls "
-        "(the battle-8v8 preset); both time 24 x rollouts env calls after 24 warm-up calls. Agent-steps per wall-clock "
-        "second.",
+        "(the battle-8v8 preset); DGN times 24 x rollouts env calls, DQN 8 times as many, after 24 warm-up calls. "
+        "Agent-steps per wall-clock second.",
         "",
         "| learner | " + " | ".join(MODES) + " | speed-up, fast 1 thread | speed-up, fast 2 threads | goal |",
         "| --- |" + " ---: |" * (len(MODES) + 3),
