@@ -142,3 +142,22 @@ def test_enjoy_and_scale_take_a_shipped_team(tmp_path):
     expected = [("pretrained:dqn-battle-8v8", "2", "8")]
     assert [(row["label"], row["team_size"], row["trained_agents"]) for row in rows] == expected
     assert np.isfinite(float(rows[0]["mean_reward"]))
+
+
+def test_the_shipped_coolman_actor_says_which_run_it_is_and_plays_the_battle():
+    import json
+
+    assert pretrained.is_shipped("coolman-battle-8v8")
+    spec_path, weights = (pretrained.DATA_DIR / f"coolman_battle_8v8{suffix}" for suffix in (".json", ".pt"))
+    spec = json.loads(spec_path.read_text())
+    assert weights.stat().st_size <= 5 * 1024 * 1024
+    source, evaluation = spec["source"], spec["evaluation"]
+    assert source["entry"] == "coolman" and source["env"] == "battle-8v8" and source["agent_steps"] >= 2_000_000
+    assert source["run"] == f"coolman_s{source['seed']}" and evaluation["chosen_by"]
+    # it is the best of the seeds it was chosen from, by the figure it records
+    assert evaluation["candidates"][str(source["seed"])] == max(evaluation["candidates"].values())
+    assert {row["respawn"] for row in evaluation["rows"]} == {"True", "False"}
+    team = pretrained.load("coolman-battle-8v8")
+    results = evaluate_battle(team, n_episodes=1, return_episodes=False,
+                              **{**TINY, "n_agents": 4, "n_opponents": 4, "map_size": 10, "opponent": "dqn"})
+    assert results["n_episodes"] == 1 and np.isfinite(results["mean_reward"])
