@@ -423,6 +423,8 @@ def train_command(spec: RunSpec, run_dir: Path, python: str, resume: Optional[Pa
     command = [python, str(EXAMPLES / "train.py")]
     if resume is not None:
         command += ["--resume", str(resume)]
+        if issubclass(zoo.get_algo_class(spec.algo), OffPolicyAlgorithm):
+            command += ["--save-replay-buffer"]  # also for runs started before the campaign asked for it
     else:
         command += ["--algo", spec.algo, "--env", spec.env, "--seed", str(spec.seed), "-f", str(run_dir),
                     "--eval-freq", str(spec.eval_freq), "--eval-episodes", str(spec.eval_episodes),

@@ -17,7 +17,10 @@ import argparse
 import csv
 import importlib.util
 import json
+import os
+import shutil
 import sys
+import tempfile
 from pathlib import Path
 from typing import Any, Optional
 
@@ -105,7 +108,8 @@ def main(argv: Optional[list[str]] = None) -> int:
         return 1
     chosen = max(found, key=lambda candidate: candidate["value"])
     spec = chosen["spec"]
-    model_file = campaign_module.model_path(spec, chosen["run_dir"])
+    # the model the campaign evaluated (its evaluation: model final or best), which the recorded figures are of
+    model_file = campaign_module.model_path(spec, chosen["run_dir"], campaign.evaluation["model"])
     protocol = "with respawn" if respawn else "without respawn"
     rule = (f"seed {args.seed}, as asked" if args.seed is not None else
             f"the best {args.metric} {protocol} over the finished seeds of {entry}")
@@ -119,7 +123,9 @@ def main(argv: Optional[list[str]] = None) -> int:
     run = json.loads(run_json.read_text()) if run_json.is_file() else {}
     files = pretrained.PRETRAINED[args.name]["files"]
     output_dir = Path(args.output_dir) if args.output_dir else pretrained.DATA_DIR
-    json_path = pretrained.export_actor(model, output_dir / files, dict(
+    # exported beside, checked, then moved over the shipped files: a refused export leaves the shipped actor as it was
+    staging = Path(tempfile.mkdtemp(prefix="ship_", dir=output_dir.parent if output_dir.parent.exists() else None))
+    json_path = pretrained.export_actor(model, staging / files, dict(
         source=dict(env=spec.env, campaign=str(Path(args.campaign).name), entry=entry, run=spec.run_id, seed=spec.seed,
                     agent_steps=int(model.num_timesteps), commit=run.get("commit")),
         evaluation=dict(chosen_by=rule, candidates={str(seed): value for seed, value in values.items()},
@@ -128,10 +134,14 @@ def main(argv: Optional[list[str]] = None) -> int:
     weights = json_path.with_suffix(".pt")
     megabytes = weights.stat().st_size / 2**20
     if weights.stat().st_size > MAX_WEIGHTS_BYTES:
-        weights.unlink()
-        json_path.unlink()
+        shutil.rmtree(staging)
         print(f"{weights.name} is {megabytes:.1f} MB, over the 5 MB of package data: not shipped.")
         return 1
+    output_dir.mkdir(parents=True, exist_ok=True)
+    for staged in (weights, json_path):
+        os.replace(staged, output_dir / staged.name)
+    shutil.rmtree(staging)
+    json_path = output_dir / json_path.name
     print(f"Wrote {json_path} and {weights.name} ({megabytes:.1f} MB)"
           + (f"; pretrained.load({args.name!r}) now returns it." if output_dir == pretrained.DATA_DIR else "."))
     return 0

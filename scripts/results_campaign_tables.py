@@ -69,7 +69,8 @@ def table(rows: list[dict[str, Any]], respawn: bool) -> list[str]:
             members = sorted(by_entry[entry], key=lambda row: int(row["seed"]))
             cells.append(cell([float(row[column]) for row in members], digits, bounds))
         lines.append(f"| {label} | " + " | ".join(cells) + " |")
-    lines.append("| Seeds | " + " | ".join(" ".join(sorted(row["seed"] for row in by_entry[e])) for e in entries) + " |")
+    seeds = {e: " ".join(str(seed) for seed in sorted(int(row["seed"]) for row in by_entry[e])) for e in entries}
+    lines.append("| Seeds | " + " | ".join(seeds[e] for e in entries) + " |")
     if pending:
         lines += ["", f"Not finished yet: {', '.join(pending)}."]
     return lines

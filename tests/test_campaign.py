@@ -117,6 +117,8 @@ def test_shipped_campaign_files_are_valid():
     for spec in paper.runs:
         command = campaign.train_command(spec, Path("/runs") / spec.run_id, sys.executable)
         assert ("--save-replay-buffer" in command) == (spec.algo in ("dgn", "dqn")), spec.run_id
+        resumed = campaign.train_command(spec, Path("/runs") / spec.run_id, sys.executable, resume=Path("/runs/x"))
+        assert ("--save-replay-buffer" in resumed) == (spec.algo in ("dgn", "dqn")), spec.run_id
 
 
 # ------------------------------------------------------------------------------------------------------- the plan
@@ -322,6 +324,15 @@ def test_ship_pretrained_exports_the_best_finished_seed(tmp_path):
     assert ship.main([*common, "--output-dir", str(out), "--seed", "0"]) == 0
     assert json.loads((out / "coolman_battle_8v8.json").read_text())["source"]["seed"] == 0
     assert ship.main([*common, "--output-dir", str(out), "--seed", "5"]) == 1
+    # an export over the size limit is refused and leaves the shipped files as they were
+    shipped = {path.name: path.read_bytes() for path in out.iterdir()}
+    ship.MAX_WEIGHTS_BYTES = 1
+    try:
+        assert ship.main([*common, "--output-dir", str(out), "--seed", "1"]) == 1
+    finally:
+        ship.MAX_WEIGHTS_BYTES = 5 * 1024 * 1024
+    assert {path.name: path.read_bytes() for path in out.iterdir()} == shipped
+    assert not list(tmp_path.glob("ship_*"))
 
 
 def test_table4_script_aggregates_over_seeds_and_lists_what_is_pending(tmp_path):

@@ -304,6 +304,21 @@ def test_act_batch_matches_act_team_by_team_and_falls_back_on_other_networks():
     assert not np.array_equal(mixed[1], expected[2])
 
 
+def test_a_subclass_with_its_own_act_is_asked_in_turn():
+    class AlwaysStay(DQNOpponent):
+        def act(self, inputs):
+            return np.full(inputs.n_units, 6, dtype=np.int64)
+
+    opponents = [AlwaysStay(), make_opponent("dqn", OBSERVATION_SPACE, spaces.Discrete(21))]
+    for opponent in opponents:
+        opponent.reset(np.random.default_rng(0), 12)
+    observations = np.random.default_rng(1).uniform(0, 1, (4, *OBSERVATION_SHAPE)).astype(np.float32)
+    inputs = [OpponentInputs.from_arrays(observations, np.zeros((4, 2), int), np.zeros((1, 2), int))] * 2
+    stay, greedy = DQNOpponent.act_batch(opponents, inputs)
+    np.testing.assert_array_equal(stay, np.full(4, 6))
+    np.testing.assert_array_equal(greedy, opponents[1].act(inputs[1]))
+
+
 def test_given_opponent_actions_are_checked_used_once_and_dropped_at_reset():
     env = BattleEnv(n_agents=2, n_opponents=2, map_size=8, max_cycles=10, opponent="dqn", seed=0)
     with pytest.raises(RuntimeError, match="reset"):

@@ -306,9 +306,9 @@ def _study_exists(database: Path, study_name: str) -> bool:
     if not database.exists():
         return False
     try:
-        with contextlib.closing(sqlite3.connect(f"file:{database}?mode=ro", uri=True, timeout=5)) as connection:
+        with contextlib.closing(sqlite3.connect(f"{database.resolve().as_uri()}?mode=ro", uri=True, timeout=5)) as connection:
             return connection.execute("SELECT 1 FROM studies WHERE study_name = ?", (study_name,)).fetchone() is not None
-    except sqlite3.OperationalError:  # no tables yet, or the file is being created
+    except sqlite3.DatabaseError:  # no tables yet, or the file is being created
         return False
 
 
@@ -553,6 +553,14 @@ def test_settings_record_is_checked_on_resume(tmp_path):
     with pytest.raises(ValueError, match="include"):
         check_study_settings(study, cheap_settings(include=("ent_coef",)))
     assert study.user_attrs["sb3_coolman_settings"]["n_timesteps"] == settings.n_timesteps
+    # a study of the versions before the protocol was a setting was scored without respawn
+    old = optuna.create_study(storage=make_storage(None, tmp_path), study_name="old", direction="maximize")
+    record = settings.to_record()
+    del record["eval_respawn"]
+    old.set_user_attr("sb3_coolman_settings", record)
+    check_study_settings(old, cheap_settings(eval_respawn=False))
+    with pytest.raises(ValueError, match="eval_respawn: study has False, this run True"):
+        check_study_settings(old, cheap_settings(eval_respawn=True))
 
 
 @pytest.mark.parametrize("eval_respawn", [True, False])

@@ -163,7 +163,8 @@ def read_spec(path: Optional[Union[str, Path]] = None) -> dict[str, Any]:
     :param path: the JSON (default: the shipped one).
     :return: the spec.
     """
-    path = Path(path) if path is not None else CHECKPOINT_DIR / f"{CHECKPOINT_NAME}.json"
+    # absolute: a pickled opponent (a vec env's copy, a subprocess) reloads its network from this path
+    path = (Path(path) if path is not None else CHECKPOINT_DIR / f"{CHECKPOINT_NAME}.json").resolve()
     if not path.is_file():
         raise ValueError(
             f"The DQN opponent's spec {path} is missing: the package was installed without its data, or the opponent "
@@ -327,7 +328,8 @@ class DQNOpponent(Opponent):
         :return: each team's actions.
         """
         first = opponents[0]
-        if any(not isinstance(o, DQNOpponent) or o.q_network is not first.q_network for o in opponents):
+        # only teams that act as DQNOpponent.act does (a subclass with its own act, e.g. exploring, is asked in turn)
+        if any(type(o).act is not DQNOpponent.act or o.q_network is not first.q_network for o in opponents):
             return super().act_batch(opponents, inputs)
         # teams on one map in one frame (a vec env's copies) are also mirrored in one go
         mirror_together = first.mirror and all(o.mirror and o.map_size == first.map_size for o in opponents)

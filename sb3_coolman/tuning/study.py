@@ -186,6 +186,8 @@ def check_study_settings(study: optuna.Study, settings: ObjectiveSettings) -> No
     if stored is None:
         study.set_user_attr(SETTINGS_ATTR, record)
         return
+    # studies created before the evaluation protocol was a setting were scored in battles without respawn
+    stored = {"eval_respawn": False, **stored}
     differing = sorted(key for key in set(record) | set(stored) if record.get(key) != stored.get(key))
     if differing:
         details = "; ".join(f"{key}: study has {stored.get(key)!r}, this run {record.get(key)!r}" for key in differing)
