@@ -36,7 +36,8 @@ ROWS = [("Mean reward (paper's)", "mean_reward", 3, (-np.inf, np.inf)),
         ("Hit (total, 50 battles)", "hits_total", 0, (0, np.inf)),
         ("Expired (total, 50 battles)", "expired_total", 0, (0, np.inf)),
         ("K/D (hits / expired)", "kd_ratio", 2, (0, np.inf)), ("Win rate", "win_rate", 2, (0, 1)),
-        ("Survivors at the end", "survivors", 2, (0, np.inf)), ("Battle length (steps)", "episode_length", 0, (0, np.inf))]
+        ("Survivors at the end", "survivors", 2, (0, "n_agents")),
+        ("Battle length (steps)", "episode_length", 0, (0, "max_cycles"))]
 
 
 def read_rows(path: Path) -> list[dict[str, Any]]:
@@ -67,7 +68,10 @@ def table(rows: list[dict[str, Any]], respawn: bool) -> list[str]:
         cells = []
         for entry in entries:
             members = sorted(by_entry[entry], key=lambda row: int(row["seed"]))
-            cells.append(cell([float(row[column]) for row in members], digits, bounds))
+            # a bound named by a column (the team size, the battle length) is read from the runs' rows
+            limits = tuple(max(float(row.get(bound, np.inf)) for row in members) if isinstance(bound, str) else bound
+                           for bound in bounds)
+            cells.append(cell([float(row[column]) for row in members], digits, limits))
         lines.append(f"| {label} | " + " | ".join(cells) + " |")
     seeds = {e: " ".join(str(seed) for seed in sorted(int(row["seed"]) for row in by_entry[e])) for e in entries}
     lines.append("| Seeds | " + " | ".join(seeds[e] for e in entries) + " |")

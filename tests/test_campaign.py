@@ -341,12 +341,13 @@ def test_table4_script_aggregates_over_seeds_and_lists_what_is_pending(tmp_path)
     tables = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(tables)
     assert tables.main(["--campaign-results", str(tmp_path)]) == 1  # nothing evaluated yet
-    columns = ["entry", "seed", "respawn"] + [column for _, column, _, _ in tables.ROWS]
+    columns = ["entry", "seed", "respawn", "n_agents", "max_cycles"] + [column for _, column, _, _ in tables.ROWS]
     rows = []
     for entry, seed, mean_reward in (("coolman", 0, 0.1), ("coolman", 1, 0.3), ("dqn", 0, 0.2)):
         for respawn in (True, False):
             rows.append(dict(entry=entry, seed=seed, respawn=respawn, mean_reward=mean_reward, hits_total=10 * seed,
-                             expired_total=5, kd_ratio=2.0, win_rate=0.5, survivors=8, episode_length=500))
+                             expired_total=5, kd_ratio=2.0, win_rate=0.5, survivors=8 - 7 * seed,
+                             episode_length=500 - 400 * seed, n_agents=8, max_cycles=500))
     with open(tmp_path / "runs.csv", "w", newline="") as file:
         writer = csv.DictWriter(file, fieldnames=columns)
         writer.writeheader()
@@ -356,5 +357,7 @@ def test_table4_script_aggregates_over_seeds_and_lists_what_is_pending(tmp_path)
     low, high = stats.t.interval(0.95, 1, loc=0.2, scale=stats.sem([0.1, 0.3]))
     assert f"| Mean reward (paper's) | 0.200 [{low:.3f}, {high:.3f}] (0.100, 0.300) | 0.200 (1 seed) |" in text
     assert "| Hit (total, 50 battles) | 5 [0, " in text  # a count's interval is cut at 0
+    assert "| Survivors at the end | 4.50 [0.00, 8.00] (8.00, 1.00) |" in text  # ... and at the team size
+    assert "| Battle length (steps) | 300 [0, 500] (500, 100) |" in text  # ... and at the battle's length
     assert text.count("Not finished yet: CoolMAN (tuned), DGN, independent PPO.") == 2
     assert "| Mean reward (paper's) | 1.14 | 0.76 | -0.015 |" in text
