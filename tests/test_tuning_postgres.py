@@ -135,7 +135,10 @@ def test_killed_worker_trial_is_failed_by_heartbeat_and_retried(postgres_url, tm
                 trials = load(postgres_url, study_name).get_trials(deepcopy=False)
             except KeyError:  # study not created yet
                 continue
-            running = [t for t in trials if t.state == TrialState.RUNNING and t.user_attrs.get("worker_pid") == victim.pid]
+            # a trial with its parameters sampled already (killed earlier, it has none to retry with; CI once caught
+            # the victim between creating a trial and sampling it)
+            running = [t for t in trials if t.state == TrialState.RUNNING and t.user_attrs.get("worker_pid") == victim.pid
+                       and t.params]
             if running and any(trial.state in FINISHED for trial in trials):
                 victim.send_signal(signal.SIGKILL)
                 victim.wait(10)
@@ -154,7 +157,7 @@ def test_killed_worker_trial_is_failed_by_heartbeat_and_retried(postgres_url, tm
     retries = [trial for trial in trials if trial.system_attrs.get("failed_trial") == killed.number]
     assert len(retries) == 1
     retry = retries[0]
-    assert retry.state in FINISHED and retry.params == killed.params
+    assert retry.state in FINISHED and retry.params == by_number[killed.number].params == killed.params
     assert retry.user_attrs["worker_pid"] == survivor.pid
     assert sum(trial.state in FINISHED for trial in trials) >= n_trials
     assert not [trial.number for trial in trials if trial.state in (TrialState.RUNNING, TrialState.WAITING)]
