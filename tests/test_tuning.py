@@ -328,7 +328,9 @@ def test_cli_killed_mid_trial_then_rerun_retries_it(tmp_path):
             if not _study_exists(database, "killed"):
                 continue
             trials = optuna.load_study(study_name="killed", storage=sqlite_url(database)).get_trials(deepcopy=False)
-            running = [t for t in trials if t.state == TrialState.RUNNING and t.user_attrs.get("worker_pid") == process.pid]
+            # with its parameters sampled already: a trial killed before has none to be retried with
+            running = [t for t in trials if t.state == TrialState.RUNNING and t.user_attrs.get("worker_pid") == process.pid
+                       and t.params]
             done = [t for t in trials if t.state == TrialState.COMPLETE]
             if running and done:
                 process.send_signal(signal.SIGKILL)
