@@ -122,7 +122,9 @@ def test_two_workers_share_one_study_and_reach_the_total(postgres_url, tmp_path)
 def test_killed_worker_trial_is_failed_by_heartbeat_and_retried(postgres_url, tmp_path):
     study_name = f"killed-worker-{uuid.uuid4().hex[:8]}"
     n_trials = 6
-    victim = start_worker(postgres_url, study_name, tmp_path / "victim", n_trials, trial_seconds=1.5)
+    # the victim's trials last long, so that the one seen running is still running when the SIGKILL arrives (a short
+    # one could finish between the poll and the kill, on a busy machine)
+    victim = start_worker(postgres_url, study_name, tmp_path / "victim", n_trials, trial_seconds=60)
     survivor = start_worker(postgres_url, study_name, tmp_path / "survivor", n_trials, trial_seconds=1.5)
     killed = None
     deadline = time.monotonic() + 120
