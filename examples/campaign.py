@@ -423,22 +423,21 @@ def train_command(spec: RunSpec, run_dir: Path, python: str, resume: Optional[Pa
     command = [python, str(EXAMPLES / "train.py")]
     if resume is not None:
         command += ["--resume", str(resume)]
-        if issubclass(zoo.get_algo_class(spec.algo), OffPolicyAlgorithm):
-            command += ["--save-replay-buffer"]  # also for runs started before the campaign asked for it
     else:
         command += ["--algo", spec.algo, "--env", spec.env, "--seed", str(spec.seed), "-f", str(run_dir),
                     "--eval-freq", str(spec.eval_freq), "--eval-episodes", str(spec.eval_episodes),
                     "--save-freq", str(spec.save_freq)]
-        if issubclass(zoo.get_algo_class(spec.algo), OffPolicyAlgorithm):
-            # checkpoints carry the replay buffer, so that a run resumed in a later sitting does not restart learning
-            # from an empty buffer (DGN's 50k agent transitions: about 0.6 GB per checkpoint)
-            command += ["--save-replay-buffer"]
         if spec.conf is not None:
             command += ["-conf", str(spec.conf)]
         if spec.hyperparams:
             command += ["--hyperparams", *(f"{key}:{format_value(value)}" for key, value in spec.hyperparams.items())]
         if spec.env_kwargs:
             command += ["--env-kwargs", *(f"{key}:{format_value(value)}" for key, value in spec.env_kwargs.items())]
+    if issubclass(zoo.get_algo_class(spec.algo), OffPolicyAlgorithm):
+        # checkpoints carry the replay buffer, so that a run resumed in a later sitting does not restart learning
+        # from an empty buffer (DGN's 50k agent transitions: about 0.6 GB per checkpoint); given on resume too, for
+        # runs started before the campaign asked for it
+        command += ["--save-replay-buffer"]
     if spec.n_timesteps is not None:
         command += ["-n", str(spec.n_timesteps)]
     return [*command, "--num-threads", "1", "--no-progress"]
