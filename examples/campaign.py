@@ -21,7 +21,7 @@ The campaign file (``examples/campaigns/paper.yml`` is the paper's, ``smoke.yml`
   ``seed``, ``both_protocols`` (true: with respawn and without), ``model`` (``final`` or ``best``), greedy always;
 - ``scale``: deployments of chosen models to other team sizes (``examples/scale.py``): ``name``, ``runs`` (entry
   names), ``seed`` (which seed's model), ``team_sizes``, ``n_episodes``, ``n_envs``, ``map_mode``, ``ev_steps``,
-  ``env``, ``env_kwargs``; run once all their runs are done;
+  ``env``, ``env_kwargs``, ``respawn`` (default false: dead units stay dead); run once all their runs are done;
 - ``plots``: learning curves (``examples/plot_curves.py``): ``name``, ``runs`` (entry names, all seeds), ``source``
   (``monitor`` or ``eval``), ``x_axis``, ``window``, ``title``.
 
@@ -79,7 +79,8 @@ TOP_KEYS = ("name", "description", "defaults", "runs", "evaluation", "scale", "p
 RUN_KEYS = ("name", "label", "algo", "env", "seeds", "n_timesteps", "conf", "conf_hint", "hyperparams", "env_kwargs",
             "eval_freq", "eval_episodes", "save_freq", "evaluate")
 EVALUATION_KEYS = ("n_episodes", "n_envs", "seed", "both_protocols", "model")
-SCALE_KEYS = ("name", "runs", "seed", "team_sizes", "n_episodes", "n_envs", "map_mode", "ev_steps", "env", "env_kwargs")
+SCALE_KEYS = ("name", "runs", "seed", "team_sizes", "n_episodes", "n_envs", "map_mode", "ev_steps", "env", "env_kwargs",
+              "respawn")
 PLOT_KEYS = ("name", "runs", "source", "x_axis", "window", "title")
 #: train.py's defaults for the keys an entry may leave out.
 RUN_DEFAULTS = dict(env="battle-8v8", seeds=[0], n_timesteps=None, conf=None, conf_hint=None, hyperparams={},
@@ -276,6 +277,8 @@ def _check_jobs(jobs: Any, section: str, known: tuple[str, ...], campaign: Campa
             missing = [run for run in runs if seed not in [spec.seed for spec in campaign.entry_runs(run)]]
             if missing:
                 fail(f"{where}: seed {seed!r} is not a seed of {missing}")
+            if not isinstance(job.get("respawn", False), bool):
+                fail(f"{where}: respawn must be true or false, got {job['respawn']!r}")
             sizes = job.get("team_sizes")
             if not isinstance(sizes, list) or not sizes or any(
                 isinstance(size, bool) or not isinstance(size, int) or size < 1 for size in sizes
@@ -477,6 +480,8 @@ def scale_command(job: dict[str, Any], campaign: Campaign, runs_dir: Path, resul
     for key in ("n_episodes", "n_envs", "map_mode", "ev_steps"):
         if key in job:
             command += [f"--{key.replace('_', '-')}", str(job[key])]
+    if job.get("respawn", False):
+        command.append("--respawn")
     env_kwargs = job.get("env_kwargs", specs[0].env_kwargs)
     if env_kwargs:
         command += ["--env-kwargs", *(f"{key}:{format_value(value)}" for key, value in env_kwargs.items())]
@@ -651,19 +656,21 @@ class Runner:
     :param parallel: children at a time.
     :param python: the interpreter of the children.
     :param only: entry names to work on (``None``: all).
+    :param seeds: seeds to work on (``None``: all), e.g. every entry's seed 0 before any seed 1.
     :param git_commit: commit each run's results folder when it is copied.
     :param log: where progress lines go.
     """
 
     def __init__(self, campaign: Campaign, runs_dir: Path, results_dir: Path, parallel: int = 2,
                  python: str = sys.executable, only: Optional[list[str]] = None, git_commit: bool = False,
-                 log: Callable[[str], None] = print) -> None:
+                 log: Callable[[str], None] = print, seeds: Optional[list[int]] = None) -> None:
         self.campaign = campaign
         self.runs_dir = Path(runs_dir)
         self.results_dir = Path(results_dir)
         self.parallel = parallel
         self.python = python
         self.only = only
+        self.seeds = seeds
         self.git_commit = git_commit
         self.log = log
         self.stopping: Optional[str] = None
@@ -671,7 +678,8 @@ class Runner:
         self.failed: list[str] = []
 
     def specs(self) -> list[RunSpec]:
-        return [spec for spec in self.campaign.runs if self.only is None or spec.entry in self.only]
+        return [spec for spec in self.campaign.runs
+                if (self.only is None or spec.entry in self.only) and (self.seeds is None or spec.seed in self.seeds)]
 
     def plan(self) -> list[tuple[RunSpec, str, str]]:
         """:return: ``(run, status, reason)`` of every run (see :func:`run_status`)."""
@@ -688,8 +696,9 @@ class Runner:
             elif status == "resume":
                 self.log(f"         $ {' '.join(train_command(spec, run_dir, self.python, train_folder(spec, run_dir)))}")
         for job in self.campaign.scale:
+            state = "done" if self._scale_done(job) else "ready" if self._scale_ready(job) else "once those runs are done"
             self.log(f"scale    {job['name']}: {', '.join(job['runs'])} (seed {job.get('seed', 0)}) to {job['team_sizes']} "
-                     f"agents, {'done' if self._scale_done(job) else 'once those runs are done'}")
+                     f"agents{' with respawn' if job.get('respawn', False) else ''}, {state}")
         for job in self.campaign.plots:
             self.log(f"plot     {job['name']}: {', '.join(job['runs'])}")
         self.log("plan: " + ", ".join(f"{count} {status}" for status, count in sorted(counts.items())))
@@ -787,16 +796,25 @@ class Runner:
     def _scale_done(self, job: dict[str, Any]) -> bool:
         return (self.runs_dir / f"_scale_{job['name']}" / DONE).is_file()
 
+    def _scale_sources(self, job: dict[str, Any]) -> list[Path]:
+        """:return: the ``done.json`` of every run a ``scale`` entry deploys."""
+        return [self.runs_dir / f"{entry}_s{job.get('seed', 0)}" / DONE for entry in job["runs"]]
+
+    def _scale_ready(self, job: dict[str, Any]) -> bool:
+        return all(path.is_file() for path in self._scale_sources(job))
+
     def _scale_jobs(self) -> list[Job]:
         jobs = []
         for scale in self.campaign.scale:
             seed = scale.get("seed", 0)
-            sources = [self.runs_dir / f"{entry}_s{seed}" / DONE for entry in scale["runs"]]
-            if self.only is not None and not set(scale["runs"]) & set(self.only):
+            sources = self._scale_sources(scale)
+            if (self.only is not None and not set(scale["runs"]) & set(self.only)) or (
+                self.seeds is not None and seed not in self.seeds
+            ):
                 continue
             if self._scale_done(scale):
                 self.log(f"[scale {scale['name']}] done already")
-            elif not all(path.is_file() for path in sources):
+            elif not self._scale_ready(scale):
                 self.log(f"[scale {scale['name']}] waits for {[p.parent.name for p in sources if not p.is_file()]}")
             else:
                 jobs.append(Job(key=f"scale {scale['name']}", folder=self.runs_dir / f"_scale_{scale['name']}",
@@ -906,6 +924,8 @@ def build_parser() -> argparse.ArgumentParser:
                         help="small outputs, summaries, plots (default: docs/results/campaign/<campaign name> in the repo)")
     parser.add_argument("--parallel", type=int, default=2, help="children at a time (default: 2, one thread each)")
     parser.add_argument("--only", nargs="+", default=None, help="work on these entries only (names of runs entries)")
+    parser.add_argument("--seeds", nargs="+", type=int, default=None,
+                        help="work on these seeds only (e.g. --seeds 0: every entry's first seed before the others)")
     parser.add_argument("--dry-run", action="store_true", help="print the plan (what would run, resume, skip) and exit")
     parser.add_argument("--git-commit", action="store_true", help="git-commit each run's results folder when it finishes")
     parser.add_argument("--python", default=sys.executable, help="interpreter of the children (default: this one)")
@@ -928,8 +948,13 @@ def main(argv: Optional[list[str]] = None) -> int:
             parser.error(f"--only {unknown}: not entries of {campaign.path} ({sorted({s.entry for s in campaign.runs})})")
     runs_dir = Path(args.runs_dir).expanduser() if args.runs_dir else Path.home() / "coolman_runs" / campaign.name
     results_dir = Path(args.results_dir) if args.results_dir else REPO_ROOT / "docs" / "results" / "campaign" / campaign.name
+    if args.seeds is not None:
+        unknown_seeds = sorted(set(args.seeds) - {spec.seed for spec in campaign.runs})
+        if unknown_seeds:
+            parser.error(f"--seeds {unknown_seeds}: no run of {campaign.path} has them "
+                         f"(seeds: {sorted({s.seed for s in campaign.runs})})")
     runner = Runner(campaign, runs_dir, results_dir, parallel=args.parallel, python=args.python, only=args.only,
-                    git_commit=args.git_commit, log=lambda line: print(line, flush=True))
+                    git_commit=args.git_commit, log=lambda line: print(line, flush=True), seeds=args.seeds)
     print(f"Campaign {campaign.name} ({campaign.path}): {len(runner.specs())} runs; runs in {runs_dir}, results in "
           f"{results_dir}", flush=True)
     if args.dry_run:

@@ -79,6 +79,8 @@ BASE = "name: c\nruns:\n"
          r"plots\[0\] \(p\): runs \['b'\] are not entries of runs"),
         (BASE + "  - {name: a, algo: ppo}\nscale:\n  - {name: s, runs: [a], seed: 3, team_sizes: [8]}\n",
          r"scale\[0\] \(s\): seed 3 is not a seed of \['a'\]"),
+        (BASE + "  - {name: a, algo: ppo}\nscale:\n  - {name: s, runs: [a], team_sizes: [8], respawn: yes please}\n",
+         r"scale\[0\] \(s\): respawn must be true or false, got 'yes please'"),
         (BASE + "  - {name: a, algo: ppo}\nevaluation: {n_episodes: 0}\n", r"evaluation: n_episodes must be a positive"),
         ("name: c\nruns: [\n", r"is not valid YAML"),
     ],
@@ -134,6 +136,40 @@ def test_dry_run_prints_the_plan_and_starts_nothing(tmp_path, capsys):
     assert "skip     tuned_s0: its conf file" in out and "not tuned yet" in out
     assert "plan: 1 skip, 1 train" in out
     assert not runs.exists() and not (tmp_path / "results").exists()
+
+
+def test_seeds_filter_and_scale_entries_with_respawn(tmp_path, capsys):
+    path = write_campaign(tmp_path)
+    data = yaml.safe_load(path.read_text())
+    data["defaults"]["seeds"] = [0, 1]
+    data["scale"] = [{"name": "t1", "runs": ["coolman"], "seed": 1, "team_sizes": [2, 4], "respawn": True},
+                     {"name": "t0", "runs": ["coolman"], "seed": 0, "team_sizes": [2]}]
+    path.write_text(yaml.safe_dump(data))
+    loaded = campaign.load_campaign(path)
+    runs, results = tmp_path / "runs", tmp_path / "results"
+    runner = campaign.Runner(loaded, runs, results, seeds=[1], log=lambda line: None)
+    for seed in (0, 1):  # the settings files of a train.py run folder (the model file is not read here)
+        settings = runs / f"coolman_s{seed}" / "coolman_ppo" / "battle-8v8_1"
+        settings.mkdir(parents=True)
+        for name in ("config.yml", "args.yml"):
+            (settings / name).write_text("{}")
+    assert [spec.run_id for spec in runner.specs()] == ["coolman_s1", "tuned_s1"]
+    # with respawn only where the entry asks for it; the final model of the entry's seed
+    with_respawn, without = (campaign.scale_command(job, loaded, runs, results, "python") for job in loaded.scale)
+    assert "--respawn" in with_respawn and "--respawn" not in without
+    sizes = with_respawn.index("--team-sizes") + 1
+    assert any("coolman_s1" in part for part in with_respawn) and with_respawn[sizes : sizes + 2] == ["2", "4"]
+    # a scale entry whose run is done is ready; --seeds leaves out the entries of other seeds
+    (runs / "coolman_s1" / campaign.DONE).write_text("{}")
+    assert [job.key for job in runner._scale_jobs()] == ["scale t1"]
+    assert campaign.main([str(path), "--runs-dir", str(runs), "--results-dir", str(results), "--dry-run", "--seeds", "1"]) == 0
+    out = capsys.readouterr().out
+    assert "coolman_s1" in out and "coolman_s0" not in out
+    assert "scale    t1: coolman (seed 1) to [2, 4] agents with respawn, ready" in out
+    assert "scale    t0: coolman (seed 0) to [2] agents, once those runs are done" in out
+    with pytest.raises(SystemExit):
+        campaign.main([str(path), "--runs-dir", str(runs), "--dry-run", "--seeds", "7"])
+    assert "--seeds [7]: no run of" in capsys.readouterr().err
 
 
 def test_status_of_a_folder_killed_before_its_first_save_is_restart(tmp_path):

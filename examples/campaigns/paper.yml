@@ -67,20 +67,37 @@ runs:
     env: battle-14v14
     n_timesteps: 4000000          # the preset's budget: about 570 battles of 500 steps x 14 agents
 
-scale:                            # Table 1 (examples/scale.py), once the runs are done; seed 0's final models
-  - name: table1_8v8
-    runs: [coolman, coolman_k3, coolman_k4]
+scale:                            # Table 1 (examples/scale.py): seed 0's final models, with respawn (the training setting)
+  # one entry per model, so that each deployment runs as soon as its training is done
+  - name: table1_8v8_k2
+    runs: [coolman]
     seed: 0
     team_sizes: [8, 14, 20, 50, 100, 1000]
     n_episodes: 10
     ev_steps: 200
-  - name: table1_14v14
+    respawn: true
+  - name: table1_8v8_k3
+    runs: [coolman_k3]
+    seed: 0
+    team_sizes: [8, 14, 20, 50, 100, 1000]
+    n_episodes: 10
+    ev_steps: 200
+    respawn: true
+  - name: table1_8v8_k4
+    runs: [coolman_k4]
+    seed: 0
+    team_sizes: [8, 14, 20, 50, 100, 1000]
+    n_episodes: 10
+    ev_steps: 200
+    respawn: true
+  - name: table1_14v14_k4
     runs: [coolman_14v14_k4]
     seed: 0
     env: battle-14v14
     team_sizes: [14, 20, 50, 100, 1000]
     n_episodes: 10
     ev_steps: 200
+    respawn: true
 
 plots:                            # examples/plot_curves.py over the finished runs (mean and 95% band over seeds)
   - name: figure3a
