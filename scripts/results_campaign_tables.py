@@ -1,13 +1,18 @@
 """
-Table 4 of the CooLMAN paper in its own layout, from a campaign's evaluations (``runs.csv``, written by
-``examples/campaign.py``), with the paper's figures beside ours; for docs/RESULTS.md.
+Tables 4 and 1 of the CooLMAN paper in their own layout, from a campaign's evaluations (``runs.csv``) and
+deployments (``scale_*.csv``), written by ``examples/campaign.py``, with the paper's figures beside ours; for
+docs/RESULTS.md.
 
-    python scripts/results_campaign_tables.py                      # docs/results/campaign/paper/table4.md
+    python scripts/results_campaign_tables.py     # docs/results/campaign/paper/table4.md (and table1.md)
     python scripts/results_campaign_tables.py --campaign-results docs/results/campaign/smoke
 
-Every figure is a mean over the entry's finished seeds with Student's t 95% interval over seeds (none for one seed),
-the seeds' own values after it. Hit and Expired are totals over the 50 test battles (the paper's counts), the other
-rows per battle. Entries without a finished run are listed as pending.
+Table 4: every figure is a mean over the entry's finished seeds with Student's t 95% interval over seeds (none for
+one seed), the seeds' own values after it. Hit and Expired are totals over the 50 test battles (the paper's counts),
+the other rows per battle. Entries without a finished run are listed as pending.
+
+Table 1: one row per deployed model (``scale`` entries of the campaign), one column per team size: the mean reward
+with its per-battle 95% interval, the map, and the critic's explained variance on that team; the paper's Table 1
+after it.
 """
 
 import argparse
@@ -87,6 +92,55 @@ def paper_table() -> list[str]:
     return lines
 
 
+#: the paper's Table 1: trained on (agents, map, K at test) -> mean reward per test team size (None: did not fit)
+PAPER_TABLE1_SIZES = (8, 14, 20, 50, 100)
+PAPER_TABLE1 = [("8 agents (N = 2)", 12, 2, (1.21, 1.03, 1.10, None, None)),
+                ("", "", 3, (1.08, 1.06, 1.12, None, None)),
+                ("", "", 4, (1.07, 1.08, 1.14, None, None)),
+                ("14 agents (N = 4)", 21, 2, (None, 0.95, 0.90, 0.83, 0.74)),
+                ("", "", 3, (None, 0.93, 0.87, 0.82, 0.73)),
+                ("", "", 4, (None, 0.95, 0.84, 0.80, 0.74))]
+
+
+def scale_cell(row: dict[str, Any]) -> str:
+    """Mean reward [per-battle 95%] (map, critic EV) of one deployment, ``-`` where the team did not fit."""
+    if not row["map_size"]:
+        return "-"
+    text = f"{float(row['mean_reward']):.3f} [{float(row['mean_reward_low']):.3f}, {float(row['mean_reward_high']):.3f}]"
+    text += f" (map {row['map_size']}"
+    explained_variance = float(row["explained_variance"]) if row.get("explained_variance") not in (None, "") else np.nan
+    return text + (f", EV {explained_variance:.2f})" if np.isfinite(explained_variance) else ")")
+
+
+def table1(folder: Path) -> list[str]:
+    """Our Table 1 from the campaign's ``scale_*.csv`` files (empty when there is none), then the paper's."""
+    paths = sorted(folder.glob("scale_*.csv"))
+    rows = [dict(row, job=path.stem[len("scale_"):]) for path in paths for row in read_rows(path)]
+    if not rows:
+        return []
+    sizes = sorted({int(row["team_size"]) for row in rows})
+    models = list(dict.fromkeys((row["job"], row["label"]) for row in rows))
+    lines = ["| Model (campaign entry) | Trained on | " + " | ".join(f"{size} agents" for size in sizes) + " |",
+             "| --- | --- |" + " --- |" * len(sizes)]
+    for job, label in models:
+        members = {int(row["team_size"]): row for row in rows if row["job"] == job and row["label"] == label}
+        first = next(iter(members.values()))
+        protocol = "with respawn" if first["respawn"] == "True" else "without respawn"
+        agents = first["trained_agents"]
+        trained = f"{agents} v {agents}, map {first['trained_map_size']}, K = {first['k_neighbors']}"
+        cells = [scale_cell(members[size]) if size in members else "" for size in sizes]
+        model = f"{label} (`{job}`, {protocol}, {first['n_episodes']} battles)"
+        lines.append(f"| {model} | {trained} | " + " | ".join(cells) + " |")
+    lines += ["", "The paper's Table 1 (mean reward; its N is the neighbourhood size; - where the team did not fit the "
+              "training map):", "",
+              "| Trained on | Map | N | " + " | ".join(f"{size} agents" for size in PAPER_TABLE1_SIZES) + " |",
+              "| --- | --- | --- |" + " --- |" * len(PAPER_TABLE1_SIZES)]
+    for trained, map_size, neighbours, values in PAPER_TABLE1:
+        cells = ["-" if value is None else f"{value:.2f}" for value in values]
+        lines.append(f"| {trained} | {map_size} | {neighbours} | " + " | ".join(cells) + " |")
+    return lines
+
+
 def main(argv: list[str] = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--campaign-results", default=str(REPO_ROOT / "docs" / "results" / "campaign" / "paper"))
@@ -107,6 +161,17 @@ def main(argv: list[str] = None) -> int:
     output = Path(args.output) if args.output else folder / "table4.md"
     output.write_text("\n".join(lines))
     print(f"Wrote {output}")
+    scale_lines = table1(folder)
+    if scale_lines:
+        where = folder.relative_to(REPO_ROOT) if folder.is_relative_to(REPO_ROOT) else folder
+        table1_path = output.with_name("table1.md")
+        table1_path.write_text("\n".join(["# Table 1, measured", "",
+                                          f"From `{where}/scale_*.csv` (`python scripts/results_campaign_tables.py`; "
+                                          "`examples/scale.py` through the campaign's `scale` entries): each model's "
+                                          "decentralised actor, greedy, against the DQN team on maps that keep the "
+                                          "training density of units; mean reward [per-battle 95%] (map, the "
+                                          "critic's explained variance on that team).", "", *scale_lines, ""]))
+        print(f"Wrote {table1_path}")
     return 0
 
 

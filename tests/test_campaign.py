@@ -397,3 +397,33 @@ def test_table4_script_aggregates_over_seeds_and_lists_what_is_pending(tmp_path)
     assert "| Battle length (steps) | 300 [0, 500] (500, 100) |" in text  # ... and at the battle's length
     assert text.count("Not finished yet: CoolMAN (tuned), DGN, independent PPO.") == 2
     assert "| Mean reward (paper's) | 1.14 | 0.76 | -0.015 |" in text
+
+
+def test_table1_script_lays_out_the_deployments_beside_the_papers(tmp_path):
+    spec = importlib.util.spec_from_file_location("results_campaign_tables",
+                                                  EXAMPLES.parent / "scripts" / "results_campaign_tables.py")
+    tables = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(tables)
+    columns = ["entry", "seed", "respawn", "n_agents", "max_cycles"] + [column for _, column, _, _ in tables.ROWS]
+    with open(tmp_path / "runs.csv", "w", newline="") as file:
+        csv.DictWriter(file, fieldnames=columns).writeheader()
+    assert tables.main(["--campaign-results", str(tmp_path)]) == 0
+    assert not (tmp_path / "table1.md").exists()  # no deployment yet: no Table 1
+    scale_columns = ["label", "algo", "model", "k_neighbors", "trained_agents", "trained_map_size", "team_size", "map_size",
+                     "opponent", "respawn", "n_episodes", "mean_reward", "mean_reward_low", "mean_reward_high", "hits",
+                     "expired", "win_rate", "explained_variance"]
+    rows = [dict(label="CoolMAN K=2", algo="coolman_ppo", model="m.zip", k_neighbors=2, trained_agents=8, trained_map_size=12,
+                 team_size=size, map_size=map_size, opponent="dqn", respawn=True, n_episodes=10, mean_reward=reward,
+                 mean_reward_low=reward - 0.01, mean_reward_high=reward + 0.01, hits=1, expired=1, win_rate=0.5,
+                 explained_variance=ev)
+            for size, map_size, reward, ev in ((8, 12, 0.125, 0.31), (1000, 134, 0.05, float("nan")), (14, "", float("nan"), float("nan")))]
+    with open(tmp_path / "scale_table1_8v8_k2.csv", "w", newline="") as file:
+        writer = csv.DictWriter(file, fieldnames=scale_columns)
+        writer.writeheader()
+        writer.writerows(rows)
+    assert tables.main(["--campaign-results", str(tmp_path)]) == 0
+    text = (tmp_path / "table1.md").read_text()
+    assert "| Model (campaign entry) | Trained on | 8 agents | 14 agents | 1000 agents |" in text
+    assert ("| CoolMAN K=2 (`table1_8v8_k2`, with respawn, 10 battles) | 8 v 8, map 12, K = 2 | "
+            "0.125 [0.115, 0.135] (map 12, EV 0.31) | - | 0.050 [0.040, 0.060] (map 134) |") in text
+    assert "| 14 agents (N = 4) | 21 | 2 | - | 0.95 | 0.90 | 0.83 | 0.74 |" in text
