@@ -127,7 +127,9 @@ def table1(folder: Path) -> list[str]:
         first = next(iter(members.values()))
         protocol = "with respawn" if first["respawn"] == "True" else "without respawn"
         agents = first["trained_agents"]
-        trained = f"{agents} v {agents}, map {first['trained_map_size']}, K = {first['k_neighbors']}"
+        trained = f"{agents} v {agents}, map {first['trained_map_size']}" + (
+            f", K = {first['k_neighbors']}" if first["k_neighbors"] not in ("", "None") else ""
+        )
         cells = [scale_cell(members[size]) if size in members else "" for size in sizes]
         model = f"{label} (`{job}`, {protocol}, {first['n_episodes']} battles)"
         lines.append(f"| {model} | {trained} | " + " | ".join(cells) + " |")

@@ -90,6 +90,25 @@ scale:                            # Table 1 (examples/scale.py): seed 0's final 
     n_episodes: 10
     ev_steps: 200
     respawn: true
+  # the baselines' 8-agent models deployed the same way: does a drop with the team size belong to CoolMAN?
+  - name: table1_8v8_ppo
+    runs: [ppo]
+    seed: 0
+    team_sizes: [8, 14, 20, 50, 100, 1000]
+    n_episodes: 10
+    respawn: true
+  - name: table1_8v8_dqn
+    runs: [dqn]
+    seed: 0
+    team_sizes: [8, 14, 20, 50, 100, 1000]
+    n_episodes: 10
+    respawn: true
+  - name: table1_8v8_dgn
+    runs: [dgn]
+    seed: 0
+    team_sizes: [8, 14, 20, 50, 100, 1000]
+    n_episodes: 10
+    respawn: true
   - name: table1_14v14_k4
     runs: [coolman_14v14_k4]
     seed: 0
