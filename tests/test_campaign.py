@@ -416,7 +416,7 @@ def test_table1_script_lays_out_the_deployments_beside_the_papers(tmp_path):
                  team_size=size, map_size=map_size, opponent="dqn", respawn=True, n_episodes=10, mean_reward=reward,
                  mean_reward_low=reward - 0.01, mean_reward_high=reward + 0.01, hits=1, expired=1, win_rate=0.5,
                  explained_variance=ev)
-            for size, map_size, reward, ev in ((8, 12, 0.125, 0.31), (1000, 134, 0.05, float("nan")), (14, "", float("nan"), float("nan")))]
+            for size, map_size, reward, ev in ((8, 12, 0.125, 0.31), (1000, 134, 0.05, np.nan), (14, "", np.nan, np.nan))]
     with open(tmp_path / "scale_table1_8v8_k2.csv", "w", newline="") as file:
         writer = csv.DictWriter(file, fieldnames=scale_columns)
         writer.writeheader()

@@ -337,3 +337,68 @@ def test_given_opponent_actions_are_checked_used_once_and_dropped_at_reset():
     env.reset()  # a reset drops actions given for the battle before it
     env.step({agent: 6 for agent in env.agents})
     assert env._given_opponent_actions is None
+
+
+# ---------------------------------------------------------------------------------------------------------------------
+# Opted-in low precision
+# ---------------------------------------------------------------------------------------------------------------------
+
+
+def _battle_observations(n_steps: int = 60) -> np.ndarray:
+    """The blue team's observations of a short battle against the DQN team (what the opponent really sees)."""
+    env = BattleEnv(n_agents=8, n_opponents=8, map_size=12, opponent="dqn", seed=3)
+    env.reset(seed=3)
+    rng = np.random.default_rng(3)
+    seen = []
+    for _ in range(n_steps):
+        seen.append(env.opponent_inputs().observations)
+        env.step({agent: int(rng.integers(0, 21)) for agent in env.agents})
+        if not env.agents:
+            env.reset()
+    env.close()
+    return np.concatenate([obs for obs in seen if len(obs)])
+
+
+def test_low_precision_opponent_is_autocast_with_weights_cast_once_and_float32_stays_the_default():
+    default = DQNOpponent()
+    assert default.precision == "fp32" and default.encoder_dtype is None and "precision" not in repr(default)
+    low = make_opponent("dqn", OBSERVATION_SPACE, spaces.Discrete(21), precision="bf16")
+    assert low.encoder_dtype == th.bfloat16 and "precision=bf16" in repr(low)
+    assert low.q_network is default.q_network  # the float32 weights are shared; only the encoder has a bf16 copy
+    observations = _battle_observations()
+    assert len(observations) > 200
+    # the same arithmetic as autocast of the encoder (weights and inputs rounded to bf16), with a float32 head
+    network = default.q_network
+    with th.no_grad(), th.autocast("cpu", dtype=th.bfloat16):
+        features = network.features_extractor(th.as_tensor(observations))
+    reference = network.q_net(features.float()).numpy()
+    q_low = low.q_values(observations)
+    np.testing.assert_allclose(q_low, reference, rtol=0, atol=1e-5)
+    # and close to float32: what changes is the rounding; greedy actions agree except at near ties
+    q_full = default.q_values(observations)
+    scale = float(np.abs(q_full).max())
+    assert np.abs(q_low - q_full).max() < 0.05 * scale
+    assert np.mean(q_low.argmax(1) == q_full.argmax(1)) > 0.9
+    assert low.encoder_dtype is pickle.loads(pickle.dumps(low)).encoder_dtype
+    # a batch of teams of both precisions asks each team with its own
+    low.reset(np.random.default_rng(0), 12)
+    default.reset(np.random.default_rng(0), 12)
+    inputs = OpponentInputs.from_arrays(observations[:8], np.zeros((8, 2), int), np.zeros((1, 2), int))
+    mixed = DQNOpponent.act_batch([default, low], [inputs, inputs])
+    np.testing.assert_array_equal(mixed[0], default.act(inputs))
+    np.testing.assert_array_equal(mixed[1], low.act(inputs))
+
+
+def test_an_opponent_pickled_before_the_precision_option_plays_in_float32():
+    state = DQNOpponent().__getstate__()
+    del state["precision"], state["encoder_dtype"]
+    old = DQNOpponent.__new__(DQNOpponent)
+    old.__setstate__(state)
+    assert old.precision == "fp32" and old.encoder_dtype is None
+
+
+def test_bad_opponent_precision_is_refused_clearly():
+    with pytest.raises(ValueError, match=r"DQNOpponent precision must be one of .*'fp32'.*got 'half'"):
+        DQNOpponent(precision="half")
+    with pytest.raises(ValueError, match="needs a CUDA device"):
+        DQNOpponent(precision="fp16")
