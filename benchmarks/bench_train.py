@@ -18,8 +18,9 @@ through ``GridCNN(precision="auto")``), and ``fast, 2 threads``. Every timed run
 it up (not timed), then times ``learn``; runs are interleaved and the order rotates every round so that machine
 noise hits all alike; medians are reported, and ratios are medians of per-round ratios.
 
-Also measured: the encoder's own cost (GridCNN forward and forward + backward on 1,024 observations, bf16, one
-thread), from which the bound on CoolmanPPO's throughput follows (see the report), and a small MLP env (PettingZoo
+Also measured: the encoder's own cost (GridCNN forward and forward + backward on 1,024 observations, fp32 and bf16
+on one thread, bf16 on two), from which the bound on CoolmanPPO's throughput follows (see the report; the two-thread
+times say how far two cores speed up the encoder itself), and a small MLP env (PettingZoo
 MPE ``simple_spread``, N = 3, 8 copies) where the group critic's small ops, not encoders, are the cost: CoolmanPPO
 against SB3 PPO with the same networks, batch and one thread. Usage::
 
@@ -139,17 +140,21 @@ def run_battle(args: argparse.Namespace, log: Callable[[str], None]) -> Dict[str
 
 
 def encoder_costs(repeats: int = 7) -> Dict[str, float]:
-    """Milliseconds of GridCNN on 1,024 battle observations, one thread: forward and forward + backward, fp32 and bf16."""
+    """
+    Wall-clock milliseconds of GridCNN on 1,024 battle observations: forward and forward + backward, fp32 and bf16 on
+    one thread, and bf16 on two threads (how far the encoder itself scales on this machine's two cores).
+    """
     from gymnasium import spaces
 
     from sb3_coolman.common.torch_layers import GridCNN
 
-    th.set_num_threads(1)
     space = spaces.Box(0.0, 2.0, shape=(13, 13, 9))
     observations = th.rand(1024, 13, 13, 9)
     costs = {}
-    for precision in ("fp32", "bf16"):
+    for precision, threads in (("fp32", 1), ("bf16", 1), ("bf16", 2)):
+        th.set_num_threads(threads)
         encoder = GridCNN(space, precision=precision)
+        suffix = "" if threads == 1 else f"_{threads}_threads"
         for kind in ("forward", "forward_backward"):
             times = []
             for _ in range(repeats + 2):
@@ -160,7 +165,8 @@ def encoder_costs(repeats: int = 7) -> Dict[str, float]:
                 else:
                     encoder(observations).sum().backward()
                 times.append(time.perf_counter() - start)
-            costs[f"{precision}_{kind}_ms"] = 1000 * statistics.median(times[2:])
+            costs[f"{precision}_{kind}{suffix}_ms"] = 1000 * statistics.median(times[2:])
+    th.set_num_threads(1)
     return costs
 
 
@@ -215,15 +221,21 @@ def summarise(battle: Dict[str, Any], mpe: Dict[str, Any], costs: Dict[str, floa
     core_ms_per_step = (N_EPOCHS * 2 * costs["bf16_forward_backward_ms"] + 2 * costs["bf16_forward_ms"]) / 1024
     bound_two_cores = 2 * 1000 / core_ms_per_step
     bound_one_core = 1000 / core_ms_per_step
+    # the same floor with the encoders' own two-thread times: what two cores give the encoder here, not twice one
+    two_thread_ms_per_step = (N_EPOCHS * 2 * costs.get("bf16_forward_backward_2_threads_ms", float("nan"))
+                              + 2 * costs.get("bf16_forward_2_threads_ms", float("nan"))) / 1024
+    bound_two_threads = 1000 / two_thread_ms_per_step
     return dict(
         median_agent_steps_per_s=median,
         speedup_over_fp32_one_thread=speedup,
         coolman_over_ppo_separate=coolman_over_separate,
         encoder_costs_ms=costs,
         core_ms_per_agent_step=core_ms_per_step,
-        bound_agent_steps_per_s=dict(one_core=bound_one_core, two_cores=bound_two_cores),
+        bound_agent_steps_per_s=dict(one_core=bound_one_core, two_cores=bound_two_cores,
+                                     two_threads_measured=bound_two_threads),
         share_of_bound=dict(one_thread=median["CoolmanPPO"]["fast, 1 thread"] / bound_one_core,
-                            two_threads=median["CoolmanPPO"]["fast, 2 threads"] / bound_two_cores),
+                            two_threads=median["CoolmanPPO"]["fast, 2 threads"] / bound_two_cores,
+                            two_threads_measured=median["CoolmanPPO"]["fast, 2 threads"] / bound_two_threads),
         mpe_median=({name: statistics.median(r["agent_steps_per_s"] for r in runs) for name, runs in mpe.items()}
                     if mpe else {}),
         mpe_coolman_over_ppo=median_ratio(mpe["CoolmanPPO"], mpe["PPO"]) if mpe else None,
@@ -231,6 +243,21 @@ def summarise(battle: Dict[str, Any], mpe: Dict[str, Any], costs: Dict[str, floa
 
 
 GOALS = {"CoolmanPPO": 4.0, "DGN": 4.0, "DQN": 3.0}
+
+
+def two_thread_lines(costs: Dict[str, float], bound: Dict[str, float], share: Dict[str, float]) -> List[str]:
+    """The bound with the encoder's own two-thread times (absent from results of runs before it was measured)."""
+    if "bf16_forward_backward_2_threads_ms" not in costs:
+        return []
+    scaling = costs["bf16_forward_backward_ms"] / costs["bf16_forward_backward_2_threads_ms"]
+    return [
+        f"Two cores do not double the encoder here: bfloat16 forward + backward on two threads takes "
+        f"{costs['bf16_forward_backward_2_threads_ms']:.0f} ms ({scaling:.2f}x one thread's), forward "
+        f"{costs['bf16_forward_2_threads_ms']:.0f} ms. With those times the encoders cap two threads at "
+        f"{bound['two_threads_measured']:,.0f} agent-steps/s; CoolmanPPO with two threads reaches "
+        f"{share['two_threads_measured']:.0%} of that.",
+        "",
+    ]
 
 
 def markdown(results: Dict[str, Any]) -> str:
@@ -284,6 +311,8 @@ def markdown(results: Dict[str, Any]) -> str:
         f"one-core bound with one thread, {share['two_threads']:.0%} of the two-core bound with two (goal 80%). The "
         "rest is the battle and the opponent, the heat critic, the losses and Adam, and, with two threads, the "
         "battle's single-threaded share and the threads' synchronisation on small ops.",
+        "",
+        *two_thread_lines(costs, bound, share),
         "",
         "What moves the bound: it is proportional to `n_epochs` (4 here, SB3's default 10 would cut it by 2.4x) and to "
         "the number of encoders: `share_features_extractor=True` (one encoder for actor and critic) halves the "
