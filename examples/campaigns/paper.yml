@@ -60,6 +60,23 @@ runs:
     algo: coolman_ppo
     env_kwargs:
       death_ends_return: false
+  # ... and the baselines the same way (coolman_nodeath_s0 scored 0.507 with respawn, the death-rule runs 0.04-0.19:
+  # is the comparison the same where the learners fight?)
+  - name: ppo_nodeath
+    label: PPO, deaths do not end returns
+    algo: ppo
+    env_kwargs:
+      death_ends_return: false
+  - name: dqn_nodeath
+    label: DQN, deaths do not end returns
+    algo: dqn
+    env_kwargs:
+      death_ends_return: false
+  - name: dgn_nodeath
+    label: DGN, deaths do not end returns
+    algo: dgn
+    env_kwargs:
+      death_ends_return: false
   # --- Table 1: the 14 v 14 model, trained with K = 4 (coolman_ppo.yml's battle-14v14 entry) ----------------------
   - name: coolman_14v14_k4
     label: CoolMAN 14v14 K=4
@@ -125,3 +142,7 @@ plots:                            # examples/plot_curves.py over the finished ru
   - name: figure3b
     runs: [coolman, coolman_k3, coolman_k4]
     x_axis: episodes
+  - name: figure3a_nodeath
+    runs: [coolman_nodeath, ppo_nodeath, dgn_nodeath, dqn_nodeath]
+    x_axis: episodes
+    title: "Figure 3a without the death rule (a death does not end the unit's return)"
