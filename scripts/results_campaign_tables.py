@@ -31,6 +31,9 @@ from sb3_coolman.evaluation import t_interval  # noqa: E402
 #: Table 4's columns: campaign entry -> heading
 COLUMNS = {"coolman": "CoolMAN (preset)", "coolman_tuned": "CoolMAN (tuned)", "dgn": "DGN", "dqn": "DQN",
            "ppo": "independent PPO"}
+#: the same comparison without the death rule (``death_ends_return: false``: a death does not end the unit's return)
+NODEATH_COLUMNS = {"coolman_nodeath": "CoolMAN (preset)", "dgn_nodeath": "DGN", "dqn_nodeath": "DQN",
+                   "ppo_nodeath": "independent PPO"}
 #: the paper's Table 4 (50 test episodes of 500 steps; no seeds, no intervals)
 PAPER = {"coolman": dict(hits_total=412, expired_total=2, mean_reward=1.14),
          "dgn": dict(hits_total=289, expired_total=3, mean_reward=0.76),
@@ -60,14 +63,17 @@ def cell(values: list[float], digits: int, bounds: tuple[float, float]) -> str:
     return f"{mean:,.{digits}f} [{low:,.{digits}f}, {high:,.{digits}f}] ({seeds})"
 
 
-def table(rows: list[dict[str, Any]], respawn: bool) -> list[str]:
+def table(rows: list[dict[str, Any]], respawn: bool, columns: dict[str, str] = COLUMNS) -> list[str]:
+    """Table 4 of the entries ``columns`` (entry -> heading) under one protocol."""
     by_entry: dict[str, list[dict[str, Any]]] = {}
     for row in rows:
         if row["respawn"] == str(respawn):
             by_entry.setdefault(row["entry"], []).append(row)
-    entries = [entry for entry in COLUMNS if entry in by_entry]
-    pending = [COLUMNS[entry] for entry in COLUMNS if entry not in by_entry]
-    lines = ["| Stats | " + " | ".join(f"{COLUMNS[e]}, {len(by_entry[e])} seed(s)" for e in entries) + " |",
+    entries = [entry for entry in columns if entry in by_entry]
+    pending = [columns[entry] for entry in columns if entry not in by_entry]
+    if not entries:
+        return [f"No run finished yet ({', '.join(pending)})."]
+    lines = ["| Stats | " + " | ".join(f"{columns[e]}, {len(by_entry[e])} seed(s)" for e in entries) + " |",
              "| --- |" + " --- |" * len(entries)]
     for label, column, digits, bounds in ROWS:
         cells = []
@@ -160,6 +166,10 @@ def main(argv: list[str] = None) -> int:
              "## With respawn (every battle lasts 500 steps; the protocol the paper's counts imply)", "",
              *table(rows, True), "", "## Without respawn (a battle ends when a team is wiped out)", "",
              *table(rows, False), "", "## The paper's Table 4 (one run each, 50 test episodes)", "", *paper_table(), ""]
+    if any(row["entry"] in NODEATH_COLUMNS for row in rows):
+        lines += ["## Without the death rule (`death_ends_return: false`), with respawn", "",
+                  *table(rows, True, NODEATH_COLUMNS), "",
+                  "## Without the death rule, without respawn", "", *table(rows, False, NODEATH_COLUMNS), ""]
     output = Path(args.output) if args.output else folder / "table4.md"
     output.write_text("\n".join(lines))
     print(f"Wrote {output}")

@@ -397,6 +397,16 @@ def test_table4_script_aggregates_over_seeds_and_lists_what_is_pending(tmp_path)
     assert "| Battle length (steps) | 300 [0, 500] (500, 100) |" in text  # ... and at the battle's length
     assert text.count("Not finished yet: CoolMAN (tuned), DGN, independent PPO.") == 2
     assert "| Mean reward (paper's) | 1.14 | 0.76 | -0.015 |" in text
+    assert "Without the death rule" not in text  # no such run yet
+    with open(tmp_path / "runs.csv", "a", newline="") as file:
+        csv.DictWriter(file, fieldnames=columns).writerows(
+            [dict(rows[0], entry="coolman_nodeath", mean_reward=0.5), dict(rows[1], entry="coolman_nodeath", mean_reward=0.01)]
+        )
+    assert tables.main(["--campaign-results", str(tmp_path)]) == 0
+    ablation = (tmp_path / "table4.md").read_text().split("## Without the death rule")[1:]
+    assert len(ablation) == 2 and "| Mean reward (paper's) | 0.500 (1 seed) |" in ablation[0]
+    assert "| Mean reward (paper's) | 0.010 (1 seed) |" in ablation[1]
+    assert "Not finished yet: DGN, DQN, independent PPO." in ablation[1]
 
 
 def test_table1_script_lays_out_the_deployments_beside_the_papers(tmp_path):
