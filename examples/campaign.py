@@ -698,7 +698,8 @@ class Runner:
         for job in self.campaign.scale:
             state = "done" if self._scale_done(job) else "ready" if self._scale_ready(job) else "once those runs are done"
             self.log(f"scale    {job['name']}: {', '.join(job['runs'])} (seed {job.get('seed', 0)}) to {job['team_sizes']} "
-                     f"agents{' with respawn' if job.get('respawn', False) else ''}, {state}")
+                     f"agents{' with respawn' if job.get('respawn', False) else ''}"
+                     f"{', ' + job['map_mode'] + ' map' if 'map_mode' in job else ''}, {state}")
         for job in self.campaign.plots:
             self.log(f"plot     {job['name']}: {', '.join(job['runs'])}")
         self.log("plan: " + ", ".join(f"{count} {status}" for status, count in sorted(counts.items())))

@@ -85,7 +85,8 @@ runs:
     n_timesteps: 4000000          # the preset's budget: about 570 battles of 500 steps x 14 agents
 
 scale:                            # Table 1 (examples/scale.py): seed 0's final models, with respawn (the training setting)
-  # one entry per model, so that each deployment runs as soon as its training is done
+  # one entry per model and map rule, so that each deployment runs as soon as its training is done; maps grow with
+  # the team (the training density of units) unless map_mode is fixed
   - name: table1_8v8_k2
     runs: [coolman]
     seed: 0
@@ -107,23 +108,59 @@ scale:                            # Table 1 (examples/scale.py): seed 0's final 
     n_episodes: 10
     ev_steps: 200
     respawn: true
+  # the paper's own layout: the training map kept (12 x 12 for 8 v 8), team sizes that do not fit skipped
+  - name: table1_8v8_k2_fixed_map
+    runs: [coolman]
+    seed: 0
+    team_sizes: [8, 14, 20, 50, 100]
+    map_mode: fixed
+    n_episodes: 10
+    ev_steps: 200
+    respawn: true
+  - name: table1_8v8_k3_fixed_map
+    runs: [coolman_k3]
+    seed: 0
+    team_sizes: [8, 14, 20, 50, 100]
+    map_mode: fixed
+    n_episodes: 10
+    ev_steps: 200
+    respawn: true
+  - name: table1_8v8_k4_fixed_map
+    runs: [coolman_k4]
+    seed: 0
+    team_sizes: [8, 14, 20, 50, 100]
+    map_mode: fixed
+    n_episodes: 10
+    ev_steps: 200
+    respawn: true
+  # the model that fights: CoolMAN trained without the death rule; this and the baselines' rows stop at 100 agents
+  # (a 1000 v 1000 deployment takes about half an hour of a core)
+  - name: table1_8v8_nodeath
+    runs: [coolman_nodeath]
+    seed: 0
+    team_sizes: [8, 14, 20, 50, 100]
+    n_episodes: 10
+    ev_steps: 200
+    respawn: true
+    env_kwargs:
+      death_ends_return: false
   # the baselines' 8-agent models deployed the same way: does a drop with the team size belong to CoolMAN?
   - name: table1_8v8_ppo
     runs: [ppo]
     seed: 0
-    team_sizes: [8, 14, 20, 50, 100, 1000]
+    team_sizes: [8, 14, 20, 50, 100]
     n_episodes: 10
     respawn: true
   - name: table1_8v8_dqn
     runs: [dqn]
     seed: 0
-    team_sizes: [8, 14, 20, 50, 100, 1000]
+    team_sizes: [8, 14, 20, 50, 100]
     n_episodes: 10
     respawn: true
   - name: table1_8v8_dgn
     runs: [dgn]
     seed: 0
-    team_sizes: [8, 14, 20, 50, 100, 1000]
+    team_sizes: [8, 14, 20, 50, 100]
     n_episodes: 10
     respawn: true
   - name: table1_14v14_k4
@@ -131,6 +168,15 @@ scale:                            # Table 1 (examples/scale.py): seed 0's final 
     seed: 0
     env: battle-14v14
     team_sizes: [14, 20, 50, 100, 1000]
+    n_episodes: 10
+    ev_steps: 200
+    respawn: true
+  - name: table1_14v14_k4_fixed_map
+    runs: [coolman_14v14_k4]
+    seed: 0
+    env: battle-14v14
+    team_sizes: [14, 20, 50, 100]
+    map_mode: fixed
     n_episodes: 10
     ev_steps: 200
     respawn: true
