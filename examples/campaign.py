@@ -65,7 +65,7 @@ import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable, Optional
+from typing import Any, Callable, Optional, Union
 
 import yaml
 from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
@@ -774,7 +774,10 @@ class Runner:
     def _finish(self, job: Job) -> None:
         if job.scale is not None:
             (job.folder / DONE).write_text(json.dumps({"finished": time.strftime("%Y-%m-%dT%H:%M:%S")}))
-            self.log(f"[{job.key}] done: {self.results_dir / ('scale_' + job.scale['name'] + '.csv')}")
+            outputs = [self.results_dir / f"scale_{job.scale['name']}.{suffix}" for suffix in ("csv", "png")]
+            self.log(f"[{job.key}] done: {outputs[0]}")
+            if self.git_commit:
+                self._commit(outputs, f"campaign {self.campaign.name}: {job.key} (Table 1 deployment) finished")
             return
         target = copy_results(job.spec, job.folder, self.results_dir)
         (job.folder / DONE).write_text((target / "run.json").read_text())
@@ -784,11 +787,17 @@ class Runner:
             self._commit(target, f"campaign {self.campaign.name}: {job.spec.run_id} ({job.spec.algo}, seed "
                                  f"{job.spec.seed}) finished")
 
-    def _commit(self, path: Path, message: str) -> None:
-        paths = [str(path)] + [str(self.results_dir / name) for name in ("summary.md", "summary.csv", "runs.csv")
-                               if (self.results_dir / name).is_file()]
+    def _commit(self, path: Union[Path, list[Path]], message: str) -> None:
+        """Commit ``path`` (a run's results folder, or a scale entry's files) and the summaries, nothing else staged."""
+        paths = [str(item) for item in (path if isinstance(path, list) else [path]) if item.exists()]
+        paths += [str(self.results_dir / name) for name in ("summary.md", "summary.csv", "runs.csv")
+                  if (self.results_dir / name).is_file()]
         result = subprocess.run(["git", "-C", str(self.results_dir), "add", "--", *paths], capture_output=True, text=True)
         if result.returncode == 0:
+            unchanged = subprocess.run(["git", "-C", str(self.results_dir), "diff", "--cached", "--quiet", "--", *paths],
+                                       capture_output=True, text=True)
+            if unchanged.returncode == 0:  # e.g. a plot redrawn from the same runs
+                return
             result = subprocess.run(["git", "-C", str(self.results_dir), "commit", "-q", "-m", message, "--", *paths],
                                     capture_output=True, text=True)
         if result.returncode != 0:
@@ -881,6 +890,8 @@ class Runner:
             result = subprocess.run(command, capture_output=True, text=True, cwd=str(REPO_ROOT))
             if result.returncode == 0:
                 self.log(f"[plot {job['name']}] {output}")
+                if self.git_commit:
+                    self._commit([output], f"campaign {self.campaign.name}: {job['name']} redrawn")
             else:
                 self.log(f"[plot {job['name']}] FAILED: {(result.stderr or result.stdout).strip().splitlines()[-1:]}")
 

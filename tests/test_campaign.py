@@ -314,6 +314,15 @@ def test_git_commit_commits_the_runs_results_folder_only(tmp_path):
     assert git("log", "--format=%s") == "campaign tiny: a_s0\n"
     assert git("show", "--name-only", "--format=").split() == ["docs/results/a_s0/run.json"]
     assert "A  other.txt" in git("status", "--short")  # still staged, not swept into the commit
+    # a scale entry's files together; nothing changed: no commit, no warning
+    runner = campaign.Runner(loaded, tmp_path / "runs", results, log=lines.append)
+    for suffix in ("csv", "png"):
+        (results / f"scale_t.{suffix}").write_text(suffix)
+    runner._commit([results / "scale_t.csv", results / "scale_t.png"], "campaign tiny: scale t")
+    runner._commit([results / "scale_t.csv"], "campaign tiny: scale t again")
+    assert not lines, lines
+    assert git("log", "--format=%s").splitlines() == ["campaign tiny: scale t", "campaign tiny: a_s0"]
+    assert sorted(git("show", "--name-only", "--format=").split()) == ["docs/results/scale_t.csv", "docs/results/scale_t.png"]
 
 
 def test_ship_pretrained_exports_the_best_finished_seed(tmp_path):
