@@ -180,9 +180,10 @@ def main(argv: list[str] = None) -> int:
         table1_path.write_text("\n".join(["# Table 1, measured", "",
                                           f"From `{where}/scale_*.csv` (`python scripts/results_campaign_tables.py`; "
                                           "`examples/scale.py` through the campaign's `scale` entries): each model's "
-                                          "decentralised actor, greedy, against the DQN team on maps that keep the "
-                                          "training density of units; mean reward [per-battle 95%] (map, the "
-                                          "critic's explained variance on that team).", "", *scale_lines, ""]))
+                                          "decentralised actor, greedy, against the DQN team, on maps that keep the "
+                                          "training density of units (entries `*_fixed_map`: on the training map, "
+                                          "'-' where the team does not fit it); mean reward [per-battle 95%] (map, "
+                                          "the critic's explained variance on that team).", "", *scale_lines, ""]))
         print(f"Wrote {table1_path}")
     return 0
 
