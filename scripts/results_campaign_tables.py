@@ -4,6 +4,7 @@ deployments (``scale_*.csv``), written by ``examples/campaign.py``, with the pap
 docs/RESULTS.md.
 
     python scripts/results_campaign_tables.py     # docs/results/campaign/paper/table4.md (and table1.md)
+    python scripts/results_campaign_tables.py --docs docs/RESULTS.md   # and their blocks in docs/RESULTS.md
     python scripts/results_campaign_tables.py --campaign-results docs/results/campaign/smoke
 
 Table 4: every figure is a mean over the entry's finished seeds with Student's t 95% interval over seeds (none for
@@ -149,10 +150,28 @@ def table1(folder: Path) -> list[str]:
     return lines
 
 
+def refresh_block(document: Path, name: str, body: list[str]) -> bool:
+    """
+    Replace what lies between ``<!-- name ... -->`` and ``<!-- /name -->`` in ``document`` with ``body``.
+
+    :return: whether the document has the block (it is left as it is when not).
+    """
+    text = document.read_text()
+    start = text.find(f"<!-- {name}")
+    end = text.find(f"<!-- /{name} -->")
+    if start < 0 or end < start:
+        return False
+    opening_end = text.index("-->", start) + len("-->")
+    document.write_text(text[:opening_end] + "\n" + "\n".join(body).strip("\n") + "\n" + text[end:])
+    return True
+
+
 def main(argv: list[str] = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--campaign-results", default=str(REPO_ROOT / "docs" / "results" / "campaign" / "paper"))
     parser.add_argument("--output", default=None, help="default: <campaign results>/table4.md")
+    parser.add_argument("--docs", default=None,
+                        help="also refresh the <!-- table4 --> and <!-- table1 --> blocks of this file (docs/RESULTS.md)")
     args = parser.parse_args(argv)
     folder = Path(args.campaign_results)
     if not (folder / "runs.csv").is_file():
@@ -185,6 +204,13 @@ def main(argv: list[str] = None) -> int:
                                           "'-' where the team does not fit it); mean reward [per-battle 95%] (map, "
                                           "the critic's explained variance on that team).", "", *scale_lines, ""]))
         print(f"Wrote {table1_path}")
+    if args.docs:
+        # the tables without their own title and source line (the document says where they come from), one heading
+        # level down (they sit under the document's section)
+        table4_body = ["#" + line if line.startswith("## ") else line for line in lines[4:]]
+        for name, body in (("table4", table4_body), ("table1", scale_lines)):
+            if body and refresh_block(Path(args.docs), name, body):
+                print(f"Refreshed the {name} block of {args.docs}")
     return 0
 
 

@@ -446,3 +446,11 @@ def test_table1_script_lays_out_the_deployments_beside_the_papers(tmp_path):
     assert ("| CoolMAN K=2 (`table1_8v8_k2`, with respawn, 10 battles) | 8 v 8, map 12, K = 2 | "
             "0.125 [0.115, 0.135] (map 12, EV 0.31) | - | 0.050 [0.040, 0.060] (map 134) |") in text
     assert "| 14 agents (N = 4) | 21 | 2 | - | 0.95 | 0.90 | 0.83 | 0.74 |" in text
+    # --docs refreshes the marked blocks of a document and nothing else
+    docs = tmp_path / "RESULTS.md"
+    docs.write_text("# Results\nbefore\n<!-- table1: copied -->\nold table\n<!-- /table1 -->\nafter\n")
+    assert tables.main(["--campaign-results", str(tmp_path), "--docs", str(docs)]) == 0
+    refreshed = docs.read_text()
+    assert refreshed.startswith("# Results\nbefore\n<!-- table1: copied -->\n| Model (campaign entry) |")
+    assert refreshed.endswith("| 4 | - | 0.95 | 0.84 | 0.80 | 0.74 |\n<!-- /table1 -->\nafter\n")
+    assert "old table" not in refreshed
