@@ -4,7 +4,7 @@ deployments (``scale_*.csv``), written by ``examples/campaign.py``, with the pap
 docs/RESULTS.md.
 
     python scripts/results_campaign_tables.py     # docs/results/campaign/paper/table4.md (and table1.md)
-    python scripts/results_campaign_tables.py --docs docs/RESULTS.md   # and their blocks in docs/RESULTS.md
+    python scripts/results_campaign_tables.py --docs docs/RESULTS.md --readme README.md   # and the docs' blocks
     python scripts/results_campaign_tables.py --campaign-results docs/results/campaign/smoke
 
 Table 4: every figure is a mean over the entry's finished seeds with Student's t 95% interval over seeds (none for
@@ -166,12 +166,33 @@ def refresh_block(document: Path, name: str, body: list[str]) -> bool:
     return True
 
 
+def readme_table(folder: Path) -> list[str]:
+    """The README's short table: each entry's mean reward over seeds under both protocols, from ``summary.csv``."""
+    if not (folder / "summary.csv").is_file():
+        return []
+    cells: dict[str, dict[str, str]] = {}
+    labels, seeds = {}, {}
+    for row in read_rows(folder / "summary.csv"):
+        if row["metric"] != "mean_reward":
+            continue
+        values = [float(value) for value in row["values"].split()]
+        labels[row["entry"]], seeds[row["entry"]] = row["label"], row["seeds"]
+        cells.setdefault(row["entry"], {})[row["respawn"]] = cell(values, 3, (-np.inf, np.inf))
+    lines = ["| entry | seeds | with respawn | without respawn |", "| --- | --- | --- | --- |"]
+    for entry in cells:
+        protocols = cells[entry]
+        lines.append(f"| {labels[entry]} | {seeds[entry]} | {protocols.get('True', '')} | {protocols.get('False', '')} |")
+    return lines
+
+
 def main(argv: list[str] = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--campaign-results", default=str(REPO_ROOT / "docs" / "results" / "campaign" / "paper"))
     parser.add_argument("--output", default=None, help="default: <campaign results>/table4.md")
     parser.add_argument("--docs", default=None,
                         help="also refresh the <!-- table4 --> and <!-- table1 --> blocks of this file (docs/RESULTS.md)")
+    parser.add_argument("--readme", default=None,
+                        help="also refresh the <!-- campaign table --> block of this file (README.md)")
     args = parser.parse_args(argv)
     folder = Path(args.campaign_results)
     if not (folder / "runs.csv").is_file():
@@ -211,6 +232,8 @@ def main(argv: list[str] = None) -> int:
         for name, body in (("table4", table4_body), ("table1", scale_lines)):
             if body and refresh_block(Path(args.docs), name, body):
                 print(f"Refreshed the {name} block of {args.docs}")
+    if args.readme and refresh_block(Path(args.readme), "campaign table", readme_table(folder)):
+        print(f"Refreshed the campaign table of {args.readme}")
     return 0
 
 
