@@ -144,6 +144,30 @@ scale:                            # Table 1 (examples/scale.py): seed 0's final 
     respawn: true
     env_kwargs:
       death_ends_return: false
+  - name: table1_8v8_ppo_nodeath
+    runs: [ppo_nodeath]
+    seed: 0
+    team_sizes: [8, 14, 20, 50, 100]
+    n_episodes: 10
+    respawn: true
+    env_kwargs:
+      death_ends_return: false
+  - name: table1_8v8_dqn_nodeath
+    runs: [dqn_nodeath]
+    seed: 0
+    team_sizes: [8, 14, 20, 50, 100]
+    n_episodes: 10
+    respawn: true
+    env_kwargs:
+      death_ends_return: false
+  - name: table1_8v8_dgn_nodeath
+    runs: [dgn_nodeath]
+    seed: 0
+    team_sizes: [8, 14, 20, 50, 100]
+    n_episodes: 10
+    respawn: true
+    env_kwargs:
+      death_ends_return: false
   # the baselines' 8-agent models deployed the same way: does a drop with the team size belong to CoolMAN?
   - name: table1_8v8_ppo
     runs: [ppo]
