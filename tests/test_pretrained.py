@@ -152,8 +152,10 @@ def test_the_shipped_coolman_actor_says_which_run_it_is_and_plays_the_battle():
     spec = json.loads(spec_path.read_text())
     assert weights.stat().st_size <= 5 * 1024 * 1024
     source, evaluation = spec["source"], spec["evaluation"]
-    assert source["entry"] == "coolman" and source["env"] == "battle-8v8" and source["agent_steps"] >= 2_000_000
-    assert source["run"] == f"coolman_s{source['seed']}" and evaluation["chosen_by"]
+    # the preset's entry, or its run without the death rule (the best CoolMAN actor of the campaign so far)
+    assert source["entry"] in ("coolman", "coolman_nodeath") and source["env"] == "battle-8v8"
+    assert source["agent_steps"] >= 2_000_000
+    assert source["run"] == f"{source['entry']}_s{source['seed']}" and evaluation["chosen_by"]
     # it is the best of the seeds it was chosen from, by the figure it records
     assert evaluation["candidates"][str(source["seed"])] == max(evaluation["candidates"].values())
     assert {row["respawn"] for row in evaluation["rows"]} == {"True", "False"}
