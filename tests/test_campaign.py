@@ -380,11 +380,24 @@ def test_ship_pretrained_exports_the_best_finished_seed(tmp_path):
     assert not list(tmp_path.glob("ship_*"))
 
 
-def test_table4_script_aggregates_over_seeds_and_lists_what_is_pending(tmp_path):
+def load_tables_script():
+    """``scripts/results_campaign_tables.py`` as a module."""
     spec = importlib.util.spec_from_file_location("results_campaign_tables",
                                                   EXAMPLES.parent / "scripts" / "results_campaign_tables.py")
     tables = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(tables)
+    return tables
+
+
+def write_csv(path: Path, columns: list, rows: list) -> None:
+    with open(path, "w", newline="") as file:
+        writer = csv.DictWriter(file, fieldnames=columns)
+        writer.writeheader()
+        writer.writerows(rows)
+
+
+def test_table4_script_aggregates_over_seeds_and_lists_what_is_pending(tmp_path):
+    tables = load_tables_script()
     assert tables.main(["--campaign-results", str(tmp_path)]) == 1  # nothing evaluated yet
     columns = ["entry", "seed", "respawn", "n_agents", "max_cycles"] + [column for _, column, _, _ in tables.ROWS]
     rows = []
@@ -393,10 +406,7 @@ def test_table4_script_aggregates_over_seeds_and_lists_what_is_pending(tmp_path)
             rows.append(dict(entry=entry, seed=seed, respawn=respawn, mean_reward=mean_reward, hits_total=10 * seed,
                              expired_total=5, kd_ratio=2.0, win_rate=0.5, survivors=8 - 7 * seed,
                              episode_length=500 - 400 * seed, n_agents=8, max_cycles=500))
-    with open(tmp_path / "runs.csv", "w", newline="") as file:
-        writer = csv.DictWriter(file, fieldnames=columns)
-        writer.writeheader()
-        writer.writerows(rows)
+    write_csv(tmp_path / "runs.csv", columns, rows)
     assert tables.main(["--campaign-results", str(tmp_path)]) == 0
     text = (tmp_path / "table4.md").read_text()
     low, high = stats.t.interval(0.95, 1, loc=0.2, scale=stats.sem([0.1, 0.3]))
@@ -419,13 +429,9 @@ def test_table4_script_aggregates_over_seeds_and_lists_what_is_pending(tmp_path)
 
 
 def test_table1_script_lays_out_the_deployments_beside_the_papers(tmp_path):
-    spec = importlib.util.spec_from_file_location("results_campaign_tables",
-                                                  EXAMPLES.parent / "scripts" / "results_campaign_tables.py")
-    tables = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(tables)
+    tables = load_tables_script()
     columns = ["entry", "seed", "respawn", "n_agents", "max_cycles"] + [column for _, column, _, _ in tables.ROWS]
-    with open(tmp_path / "runs.csv", "w", newline="") as file:
-        csv.DictWriter(file, fieldnames=columns).writeheader()
+    write_csv(tmp_path / "runs.csv", columns, [])
     assert tables.main(["--campaign-results", str(tmp_path)]) == 0
     assert not (tmp_path / "table1.md").exists()  # no deployment yet: no Table 1
     scale_columns = ["label", "algo", "model", "k_neighbors", "trained_agents", "trained_map_size", "team_size", "map_size",
@@ -436,10 +442,7 @@ def test_table1_script_lays_out_the_deployments_beside_the_papers(tmp_path):
                  mean_reward_low=reward - 0.01, mean_reward_high=reward + 0.01, hits=1, expired=1, win_rate=0.5,
                  explained_variance=ev)
             for size, map_size, reward, ev in ((8, 12, 0.125, 0.31), (1000, 134, 0.05, np.nan), (14, "", np.nan, np.nan))]
-    with open(tmp_path / "scale_table1_8v8_k2.csv", "w", newline="") as file:
-        writer = csv.DictWriter(file, fieldnames=scale_columns)
-        writer.writeheader()
-        writer.writerows(rows)
+    write_csv(tmp_path / "scale_table1_8v8_k2.csv", scale_columns, rows)
     assert tables.main(["--campaign-results", str(tmp_path)]) == 0
     text = (tmp_path / "table1.md").read_text()
     assert "| Model (campaign entry) | Trained on | 8 agents | 14 agents | 1000 agents |" in text
