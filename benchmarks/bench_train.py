@@ -251,8 +251,9 @@ def two_thread_lines(costs: Dict[str, float], bound: Dict[str, float], share: Di
         return []
     scaling = costs["bf16_forward_backward_ms"] / costs["bf16_forward_backward_2_threads_ms"]
     return [
-        f"Two cores do not double the encoder here: bfloat16 forward + backward on two threads takes "
-        f"{costs['bf16_forward_backward_2_threads_ms']:.0f} ms ({scaling:.2f}x one thread's), forward "
+        f"The encoder itself on two threads: bfloat16 forward + backward "
+        f"{costs['bf16_forward_backward_2_threads_ms']:.0f} ms, a {scaling:.2f}x speed-up over one thread"
+        + (" (two cores do not double it here)" if scaling < 1.8 else "") + ", forward "
         f"{costs['bf16_forward_2_threads_ms']:.0f} ms. With those times the encoders cap two threads at "
         f"{bound['two_threads_measured']:,.0f} agent-steps/s; CoolmanPPO with two threads reaches "
         f"{share['two_threads_measured']:.0%} of that.",

@@ -696,6 +696,8 @@ class Runner:
             elif status == "resume":
                 self.log(f"         $ {' '.join(train_command(spec, run_dir, self.python, train_folder(spec, run_dir)))}")
         for job in self.campaign.scale:
+            if not self._scale_selected(job):
+                continue
             state = "done" if self._scale_done(job) else "ready" if self._scale_ready(job) else "once those runs are done"
             self.log(f"scale    {job['name']}: {', '.join(job['runs'])} (seed {job.get('seed', 0)}) to {job['team_sizes']} "
                      f"agents{' with respawn' if job.get('respawn', False) else ''}"
@@ -790,6 +792,9 @@ class Runner:
     def _commit(self, path: Union[Path, list[Path]], message: str) -> None:
         """Commit ``path`` (a run's results folder, or a scale entry's files) and the summaries, nothing else staged."""
         paths = [str(item) for item in (path if isinstance(path, list) else [path]) if item.exists()]
+        if not paths:  # git add / commit without paths would take everything staged
+            self.log(f"WARNING: nothing to commit for {message!r}: {path} does not exist")
+            return
         paths += [str(self.results_dir / name) for name in ("summary.md", "summary.csv", "runs.csv")
                   if (self.results_dir / name).is_file()]
         result = subprocess.run(["git", "-C", str(self.results_dir), "add", "--", *paths], capture_output=True, text=True)
@@ -813,14 +818,17 @@ class Runner:
     def _scale_ready(self, job: dict[str, Any]) -> bool:
         return all(path.is_file() for path in self._scale_sources(job))
 
+    def _scale_selected(self, job: dict[str, Any]) -> bool:
+        """Whether ``--only`` and ``--seeds`` leave a ``scale`` entry in (one of its runs, its seed)."""
+        return (self.only is None or bool(set(job["runs"]) & set(self.only))) and (
+            self.seeds is None or job.get("seed", 0) in self.seeds
+        )
+
     def _scale_jobs(self) -> list[Job]:
         jobs = []
         for scale in self.campaign.scale:
-            seed = scale.get("seed", 0)
             sources = self._scale_sources(scale)
-            if (self.only is not None and not set(scale["runs"]) & set(self.only)) or (
-                self.seeds is not None and seed not in self.seeds
-            ):
+            if not self._scale_selected(scale):
                 continue
             if self._scale_done(scale):
                 self.log(f"[scale {scale['name']}] done already")

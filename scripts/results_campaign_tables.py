@@ -157,11 +157,15 @@ def refresh_block(document: Path, name: str, body: list[str]) -> bool:
     :return: whether the document has the block (it is left as it is when not).
     """
     text = document.read_text()
-    start = text.find(f"<!-- {name}")
-    end = text.find(f"<!-- /{name} -->")
-    if start < 0 or end < start:
+    # the opening marker is "<!-- name -->" or "<!-- name: a note -->" (not "<!-- name2 ...")
+    starts = [index for index in (text.find(f"<!-- {name} -->"), text.find(f"<!-- {name}:")) if index >= 0]
+    if not starts:
         return False
+    start = min(starts)
     opening_end = text.index("-->", start) + len("-->")
+    end = text.find(f"<!-- /{name} -->", opening_end)
+    if end < 0:
+        return False
     document.write_text(text[:opening_end] + "\n" + "\n".join(body).strip("\n") + "\n" + text[end:])
     return True
 
@@ -194,6 +198,9 @@ def main(argv: list[str] = None) -> int:
     parser.add_argument("--readme", default=None,
                         help="also refresh the <!-- campaign table --> block of this file (README.md)")
     args = parser.parse_args(argv)
+    for document in (args.docs, args.readme):
+        if document and not Path(document).is_file():
+            parser.error(f"{document} does not exist (--docs / --readme name a markdown file with the blocks to refresh)")
     folder = Path(args.campaign_results)
     if not (folder / "runs.csv").is_file():
         print(f"{folder / 'runs.csv'} does not exist: no run of the campaign has been evaluated yet.")
@@ -225,16 +232,24 @@ def main(argv: list[str] = None) -> int:
                                           "'-' where the team does not fit it); mean reward [per-battle 95%] (map, "
                                           "the critic's explained variance on that team).", "", *scale_lines, ""]))
         print(f"Wrote {table1_path}")
+    status = 0
+    blocks = []
     if args.docs:
         # the tables without their own title and source line (the document says where they come from), one heading
         # level down (they sit under the document's section)
         table4_body = ["#" + line if line.startswith("## ") else line for line in lines[4:]]
-        for name, body in (("table4", table4_body), ("table1", scale_lines)):
-            if body and refresh_block(Path(args.docs), name, body):
-                print(f"Refreshed the {name} block of {args.docs}")
-    if args.readme and refresh_block(Path(args.readme), "campaign table", readme_table(folder)):
-        print(f"Refreshed the campaign table of {args.readme}")
-    return 0
+        blocks += [(args.docs, "table4", table4_body), (args.docs, "table1", scale_lines)]
+    if args.readme:
+        blocks.append((args.readme, "campaign table", readme_table(folder)))
+    for document, name, body in blocks:
+        if not body:
+            print(f"{document}: the {name} block is left as it is (nothing to put there yet)")
+        elif refresh_block(Path(document), name, body):
+            print(f"Refreshed the {name} block of {document}")
+        else:
+            print(f"{document} has no <!-- {name} --> ... <!-- /{name} --> block: not refreshed")
+            status = 1
+    return status
 
 
 if __name__ == "__main__":

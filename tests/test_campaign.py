@@ -166,7 +166,9 @@ def test_seeds_filter_and_scale_entries_with_respawn(tmp_path, capsys):
     out = capsys.readouterr().out
     assert "coolman_s1" in out and "coolman_s0" not in out
     assert "scale    t1: coolman (seed 1) to [2, 4] agents with respawn, ready" in out
-    assert "scale    t0: coolman (seed 0) to [2] agents, once those runs are done" in out
+    assert "t0" not in out  # the scale entry of seed 0 is not selected by --seeds 1
+    assert campaign.main([str(path), "--runs-dir", str(runs), "--results-dir", str(results), "--dry-run"]) == 0
+    assert "scale    t0: coolman (seed 0) to [2] agents, once those runs are done" in capsys.readouterr().out
     with pytest.raises(SystemExit):
         campaign.main([str(path), "--runs-dir", str(runs), "--dry-run", "--seeds", "7"])
     assert "--seeds [7]: no run of" in capsys.readouterr().err
@@ -323,6 +325,10 @@ def test_git_commit_commits_the_runs_results_folder_only(tmp_path):
     assert not lines, lines
     assert git("log", "--format=%s").splitlines() == ["campaign tiny: scale t", "campaign tiny: a_s0"]
     assert sorted(git("show", "--name-only", "--format=").split()) == ["docs/results/scale_t.csv", "docs/results/scale_t.png"]
+    # outputs that do not exist: a warning, and nothing staged swept into a commit
+    runner._commit([results / "scale_missing.csv"], "campaign tiny: nothing")
+    assert len(lines) == 1 and "nothing to commit" in lines[0]
+    assert git("log", "--format=%s").splitlines()[0] == "campaign tiny: scale t" and "A  other.txt" in git("status", "--short")
 
 
 def test_ship_pretrained_exports_the_best_finished_seed(tmp_path):
@@ -451,9 +457,19 @@ def test_table1_script_lays_out_the_deployments_beside_the_papers(tmp_path):
     assert "| 14 agents (N = 4) | 21 | 2 | - | 0.95 | 0.90 | 0.83 | 0.74 |" in text
     # --docs refreshes the marked blocks of a document and nothing else
     docs = tmp_path / "RESULTS.md"
-    docs.write_text("# Results\nbefore\n<!-- table1: copied -->\nold table\n<!-- /table1 -->\nafter\n")
+    docs.write_text("# Results\nbefore\n<!-- table1: copied -->\nold table\n<!-- /table1 -->\nafter\n"
+                    "<!-- table4 -->\n<!-- /table4 -->\n")
     assert tables.main(["--campaign-results", str(tmp_path), "--docs", str(docs)]) == 0
     refreshed = docs.read_text()
     assert refreshed.startswith("# Results\nbefore\n<!-- table1: copied -->\n| Model (campaign entry) |")
-    assert refreshed.endswith("| 4 | - | 0.95 | 0.84 | 0.80 | 0.74 |\n<!-- /table1 -->\nafter\n")
+    assert "| 4 | - | 0.95 | 0.84 | 0.80 | 0.74 |\n<!-- /table1 -->\nafter\n<!-- table4 -->\n" in refreshed
     assert "old table" not in refreshed
+    # a document without the block, or a missing one, is said so (and nothing is silently skipped)
+    (tmp_path / "README.md").write_text("no markers here\n")
+    assert tables.main(["--campaign-results", str(tmp_path), "--readme", str(tmp_path / "README.md")]) == 0  # no summary.csv
+    assert (tmp_path / "README.md").read_text() == "no markers here\n"
+    (tmp_path / "summary.csv").write_text("entry,label,algo,respawn,metric,n_seeds,seeds,mean,low,high,values\n"
+                                          "coolman,CoolMAN,coolman_ppo,True,mean_reward,1,0,0.1,,,0.1\n")
+    assert tables.main(["--campaign-results", str(tmp_path), "--readme", str(tmp_path / "README.md")]) == 1
+    with pytest.raises(SystemExit):
+        tables.main(["--campaign-results", str(tmp_path), "--docs", str(tmp_path / "missing.md")])
