@@ -194,6 +194,36 @@ def test_relation_layer_is_permutation_equivariant():
     th.testing.assert_close(permuted_output, output[:, permutation])
 
 
+def _relation_outputs_and_gradients(layer, features, neighbors):
+    layer.zero_grad(set_to_none=True)
+    features = features.clone().requires_grad_()
+    output, log_probs = layer(features, neighbors)
+    # a loss over the outputs and the valid log-probabilities (padding's are finfo.min, their gradient is 0 either way)
+    (output * th.linspace(-1, 1, output.shape[-1])).sum().backward(retain_graph=True)
+    (log_probs.clamp(min=-30) * 0.1).sum().backward()
+    return [output.detach(), log_probs.detach(), features.grad] + [p.grad for p in layer.parameters()]
+
+
+def test_dense_and_gathered_relation_attention_agree(monkeypatch):
+    from sb3_coolman.baselines import dgn_policies
+
+    th.manual_seed(2)
+    layer = RelationLayer(in_dim=8, n_heads=3, head_dim=4, out_dim=6)
+    features = th.randn(5, 7, 8)
+    neighbors = th.as_tensor(nearest_neighbors(np.random.default_rng(2).normal(size=(5, 7, 2)),
+                                               np.random.default_rng(3).random((5, 7)) > 0.3, 3))
+    assert (neighbors < 0).any()  # dead agents and short neighbourhoods: padding on both paths
+    dense = _relation_outputs_and_gradients(layer, features, neighbors)
+    monkeypatch.setattr(dgn_policies, "DENSE_ATTENTION_MAX_AGENTS", 0)
+    gathered = _relation_outputs_and_gradients(layer, features, neighbors)
+    for a, b in zip(dense, gathered):
+        th.testing.assert_close(a, b, rtol=1e-5, atol=1e-5)
+    # a group larger than the dense limit takes the gathered path (memory linear in the group size)
+    monkeypatch.setattr(dgn_policies, "DENSE_ATTENTION_MAX_AGENTS", 6)
+    monkeypatch.setattr(RelationLayer, "_dense_attention", lambda *args: pytest.fail("dense path on a large group"))
+    th.testing.assert_close(layer(features, neighbors)[0], dense[0], rtol=1e-5, atol=1e-5)
+
+
 def test_relation_kl_is_the_kl_divergence_over_valid_agents():
     current = th.log_softmax(th.tensor([[[[0.0, 1.0, 2.0]]], [[[1.0, 1.0, 1.0]]]]), dim=-1)
     target = th.log_softmax(th.tensor([[[[2.0, 1.0, 0.0]]], [[[0.0, 0.0, 5.0]]]]), dim=-1)

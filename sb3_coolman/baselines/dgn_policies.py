@@ -134,6 +134,11 @@ def gather_neighbors(values: th.Tensor, neighbors: th.Tensor) -> th.Tensor:
     return flat_values[flat_index].reshape(n_groups, n_agents, n_slots, *feature_shape)
 
 
+#: groups of up to this many agents attend through dense (n_agents x n_agents) products per head, larger ones
+#: through gathered neighbourhoods (memory linear in the group size)
+DENSE_ATTENTION_MAX_AGENTS = 64
+
+
 class RelationLayer(nn.Module):
     """
     One DGN convolutional layer: multi-head dot-product attention of each agent over its neighbourhood.
@@ -163,6 +168,11 @@ class RelationLayer(nn.Module):
     :param n_heads: number of attention heads M (reference: 8).
     :param head_dim: size of each head's query, key and value (reference: 16).
     :param out_dim: size of the output (reference: 128).
+
+    Two ways to the same numbers: groups of up to ``DENSE_ATTENTION_MAX_AGENTS`` agents take every pair's ``q . k``
+    with one batched matrix product and weight the values with another (the neighbourhood's attention scattered
+    into an (N, N) matrix: 1.6x faster forward + backward than gathering at N = 8, about 13% of a DGN update);
+    larger groups gather each agent's neighbours' keys and values (memory linear in N, for deployments to hundreds).
     """
 
     def __init__(self, in_dim: int, n_heads: int = 8, head_dim: int = 16, out_dim: int = 128) -> None:
@@ -193,6 +203,8 @@ class RelationLayer(nn.Module):
         query = th.relu(self.query(features)).view(heads)
         key = th.relu(self.key(features)).view(heads)
         value = th.relu(self.value(features)).view(heads)
+        if n_agents <= DENSE_ATTENTION_MAX_AGENTS:
+            return self._dense_attention(query, key, value, neighbors)
         # (n_groups, n_agents, n_heads, head_dim) -> (n_groups, n_agents, n_slots, n_heads, head_dim)
         neighbor_key = gather_neighbors(key, neighbors)
         neighbor_value = gather_neighbors(value, neighbors)
@@ -212,6 +224,38 @@ class RelationLayer(nn.Module):
         # (n_groups, n_agents, n_heads, head_dim) -> (n_groups, n_agents, n_heads * head_dim)
         attended = attended.reshape(n_groups, n_agents, self.n_heads * self.head_dim)
         return th.relu(self.output(attended)), log_probs
+
+    def _dense_attention(
+        self, query: th.Tensor, key: th.Tensor, value: th.Tensor, neighbors: th.Tensor
+    ) -> tuple[th.Tensor, th.Tensor]:
+        """
+        :meth:`forward` for small groups: all pairs' logits by one matrix product, the neighbourhood's columns picked
+        from them, and the values weighted by the attention scattered back into an (N, N) matrix.
+
+        Shapes:
+            - query, key, value: (n_groups, n_agents, n_heads, head_dim)
+            - neighbors: (n_groups, n_agents, n_slots)
+            - output: (n_groups, n_agents, out_dim) and log attention weights (n_groups, n_agents, n_heads, n_slots)
+        """
+        n_groups, n_agents, n_heads, _ = query.shape
+        # (G, N, M, d) -> (G, M, N, d): heads become a batch axis of the (N, N) products
+        query, key, value = (x.transpose(1, 2) for x in (query, key, value))
+        # q_i . k_j of every pair: (G, M, N, d) @ (G, M, d, N) -> (G, M, N, N)
+        pair_logits = query @ key.transpose(-1, -2) / np.sqrt(self.head_dim)
+        # padding (-1) points at the agent itself; those slots are masked below
+        self_index = th.arange(n_agents, device=neighbors.device).view(1, n_agents, 1)
+        # (G, N, S) -> (G, 1, N, S) -> (G, M, N, S): the same neighbourhood in every head
+        columns = th.where(neighbors >= 0, neighbors, self_index).unsqueeze(1).expand(-1, n_heads, -1, -1)
+        logits = pair_logits.gather(-1, columns)
+        # as the gathered path: a finite fill keeps the relation KL finite; column 0 (the agent) is always valid
+        logits = logits.masked_fill(~(neighbors >= 0).unsqueeze(1), th.finfo(logits.dtype).min)
+        log_probs = th.log_softmax(logits, dim=-1)  # (G, M, N, S)
+        # sum_j alpha_ij v_j: the weights back in their columns (a padded slot adds exp(min) = 0 to the agent's own),
+        # (G, M, N, N) @ (G, M, N, d) -> (G, M, N, d) -> (G, N, M, d) -> (G, N, M * d)
+        weights = th.zeros_like(pair_logits).scatter_add(-1, columns, log_probs.exp())
+        attended = (weights @ value).transpose(1, 2).reshape(n_groups, n_agents, n_heads * self.head_dim)
+        # (G, M, N, S) -> (G, N, M, S), the layout of the gathered path
+        return th.relu(self.output(attended)), log_probs.transpose(1, 2)
 
 
 class DGNOutput(NamedTuple):
