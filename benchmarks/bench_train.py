@@ -11,9 +11,11 @@ frozen DQN team, which every run of the reproduction trains against; ``--opponen
 5. ``BattleDQN`` (SB3's DQN) with ``GridCNN``, the battle-8v8 preset's replay ratio.
 
 Columns (modes): ``fp32, 1 thread`` (the baseline, the code as the speed issue found it: ``precision="fp32"``,
-GridCNN without autocast, Adam as SB3 builds it, the opponent team asked copy by copy, ``batch_opponents=False``),
+GridCNN without autocast, Adam as SB3 builds it, the opponent team asked copy by copy, ``batch_opponents=False``,
+DGN's relation layers gathering keys and values),
 ``fast, 1 thread`` (the defaults: ``precision="auto"``, which is bfloat16 autocast of the encoders on this CPU with
-AMX, fused Adam, the rollout changes, one opponent forward pass for all copies; SB3's PPO/DQN get the encoder's part
+AMX, fused Adam, the rollout changes, one opponent forward pass for all copies, DGN's dense attention for small
+groups; SB3's PPO/DQN get the encoder's part
 through ``GridCNN(precision="auto")``), and ``fast, 2 threads``. Every timed run builds a fresh env and model, warms
 it up (not timed), then times ``learn``; runs are interleaved and the order rotates every round so that machine
 noise hits all alike; medians are reported, and ratios are medians of per-round ratios.
@@ -30,6 +32,7 @@ against SB3 PPO with the same networks, batch and one thread. Usage::
 """
 
 import argparse
+import contextlib
 import json
 import os
 import platform
@@ -37,7 +40,7 @@ import statistics
 import sys
 import time
 from pathlib import Path
-from typing import Any, Callable, Dict, List
+from typing import Any, Callable, Dict, Iterator, List
 
 import torch as th
 
@@ -97,6 +100,25 @@ def make_model(name: str, precision: str, seed: int) -> Any:
                      learning_rate=1e-4, gamma=0.96, policy_kwargs=dict(**grid, **baseline_adam), seed=seed, device="cpu")
 
 
+@contextlib.contextmanager
+def code_as_found(baseline: bool) -> Iterator[None]:
+    """
+    For the baseline column, the code paths the speed issue found that are not arguments of the learners: DGN's
+    relation layers gathering every neighbour's keys and values (now dense attention for small groups).
+
+    :param baseline: switch to those paths for the duration (``False``: the code as it is).
+    """
+    from sb3_coolman.baselines import dgn_policies
+
+    dense_limit = dgn_policies.DENSE_ATTENTION_MAX_AGENTS
+    if baseline:
+        dgn_policies.DENSE_ATTENTION_MAX_AGENTS = 0
+    try:
+        yield
+    finally:
+        dgn_policies.DENSE_ATTENTION_MAX_AGENTS = dense_limit
+
+
 def timed_learn(model: Any, warmup: int, total: int) -> Dict[str, float]:
     """
     ``model.learn(warmup)`` (not timed: first-call costs, replay buffers filling), then time ``learn(total)``.
@@ -129,9 +151,10 @@ def run_battle(args: argparse.Namespace, log: Callable[[str], None]) -> Dict[str
         for name, mode in cells[shift:] + cells[:shift]:
             precision, threads = MODES[mode]
             th.set_num_threads(threads)
-            model = make_model(name, precision, args.seed)
-            warmup, total = steps_of(name, args.rollouts)
-            result = timed_learn(model, warmup, total)
+            with code_as_found(precision == "fp32"):
+                model = make_model(name, precision, args.seed)
+                warmup, total = steps_of(name, args.rollouts)
+                result = timed_learn(model, warmup, total)
             model.env.close()
             runs[name][mode].append(result)
             log(f"round {repeat + 1}/{args.repeats} {name} [{mode}]: {result['agent_steps_per_s']:.0f} agent-steps/s")
@@ -276,7 +299,8 @@ def markdown(results: Dict[str, Any]) -> str:
         f", opponent `{results['settings'].get('opponent', 'random')}` (the baseline asks it copy by copy, the fast path "
         f"once per step for all copies). PPO rows: n_steps {N_STEPS}, batch {BATCH_SIZE}, {N_EPOCHS} epochs, "
         f"{results['settings']['rollouts']} timed rollouts after one warm-up rollout. DGN: the reference replay ratio "
-        "(every third step stored, one 128-group update per stored joint transition); DQN: batch 256 every 4 env calls "
+        "(every third step stored, one 128-group update per stored joint transition; the baseline's relation layers "
+        "gather the neighbours' keys and values, the fast path's use dense attention); DQN: batch 256 every 4 env calls "
         "(the battle-8v8 preset); DGN times 24 x rollouts env calls, DQN 8 times as many, after 24 warm-up calls. "
         "Agent-steps per wall-clock second.",
         "",
