@@ -338,7 +338,6 @@ def markdown(results: Dict[str, Any]) -> str:
         "battle's single-threaded share and the threads' synchronisation on small ops.",
         "",
         *two_thread_lines(costs, bound, share),
-        "",
         "What moves the bound: it is proportional to `n_epochs` (4 here, SB3's default 10 would cut it by 2.4x) and to "
         "the number of encoders: `share_features_extractor=True` (one encoder for actor and critic) halves the "
         "encoder work, at the cost of value gradients steering the actor's features.",
