@@ -20,9 +20,7 @@ medians and the median of per-round ratios.
 import argparse
 import json
 import statistics
-import subprocess
 import sys
-import time
 from pathlib import Path
 from typing import Any, Callable, Dict, List
 
@@ -34,26 +32,12 @@ sys.path.insert(0, str(BENCHMARKS.parent))
 sys.path.insert(0, str(BENCHMARKS))
 
 import bench_train  # noqa: E402
+from bench_heat import median_ms  # noqa: E402
 
 from sb3_coolman.baselines import dgn_policies  # noqa: E402
 from sb3_coolman.baselines.dgn_policies import RelationLayer, nearest_neighbors  # noqa: E402
 
 PATHS = {"dense": dgn_policies.DENSE_ATTENTION_MAX_AGENTS, "gathered": 0}
-
-
-def git_commit() -> str:
-    """:return: the checkout's short commit hash ("unknown" outside git)."""
-    result = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True, cwd=BENCHMARKS)
-    return result.stdout.strip() or "unknown"
-
-
-def median_ms(function: Callable[[], Any], repeats: int = 30, warmup: int = 5) -> float:
-    times = []
-    for _ in range(repeats + warmup):
-        start = time.perf_counter()
-        function()
-        times.append(time.perf_counter() - start)
-    return 1000 * statistics.median(times[warmup:])
 
 
 def layer_costs() -> Dict[str, Dict[str, float]]:
@@ -72,8 +56,8 @@ def layer_costs() -> Dict[str, Dict[str, float]]:
     for name, limit in PATHS.items():
         dgn_policies.DENSE_ATTENTION_MAX_AGENTS = limit
         with th.no_grad():
-            forward = median_ms(lambda: layer(features, neighbors))
-        costs[name] = dict(forward_ms=forward, forward_backward_ms=median_ms(forward_backward))
+            forward = median_ms(lambda: layer(features, neighbors), repeats=30, warmup=5)
+        costs[name] = dict(forward_ms=forward, forward_backward_ms=median_ms(forward_backward, repeats=30, warmup=5))
     dgn_policies.DENSE_ATTENTION_MAX_AGENTS = PATHS["dense"]
     return costs
 
@@ -134,7 +118,7 @@ def main(argv: List[str] = None) -> Dict[str, Any]:
     runs = end_to_end(args.rounds, lambda line: print(line, flush=True))
     results = dict(
         command="python benchmarks/bench_dgn_attention.py" + (f" --rounds {args.rounds}" if args.rounds != 4 else ""),
-        torch=th.__version__, commit=git_commit(),
+        torch=th.__version__, commit=bench_train.git_commit(),
         layer_ms=layer, end_to_end_agent_steps_per_s=runs,
         median_ratio=statistics.median(a / b for a, b in zip(runs["dense"], runs["gathered"])),
     )

@@ -10,18 +10,19 @@ the agreement is measured where the team plays, not on noise. One thread.
 
 import argparse
 import json
-import statistics
-import subprocess
 import sys
-import time
 from pathlib import Path
-from typing import Any, Callable, Dict, List
+from typing import Any, Dict, List
 
 import numpy as np
 import torch as th
 
 BENCHMARKS = Path(__file__).resolve().parent
 sys.path.insert(0, str(BENCHMARKS.parent))
+sys.path.insert(0, str(BENCHMARKS))
+
+from bench_heat import median_ms  # noqa: E402
+from bench_train import git_commit  # noqa: E402
 
 from sb3_coolman.envs import BattleEnv  # noqa: E402
 from sb3_coolman.envs.dqn_opponent import DQNOpponent  # noqa: E402
@@ -44,15 +45,6 @@ def battle_observations(n_steps: int, seed: int = 3) -> np.ndarray:
     return np.concatenate([observations for observations in seen if len(observations)])
 
 
-def median_ms(function: Callable[[], Any], repeats: int = 40, warmup: int = 8) -> float:
-    times = []
-    for _ in range(repeats + warmup):
-        start = time.perf_counter()
-        function()
-        times.append(time.perf_counter() - start)
-    return 1000 * statistics.median(times[warmup:])
-
-
 def main(argv: List[str] = None) -> Dict[str, Any]:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--steps", type=int, default=300, help="battle steps whose observations are compared")
@@ -65,12 +57,11 @@ def main(argv: List[str] = None) -> Dict[str, Any]:
     timings = {}
     for batch in BATCHES:
         rows = observations[np.arange(batch) % len(observations)]
-        timings[batch] = dict(fp32_ms=median_ms(lambda rows=rows: full.q_values(rows)),
-                              low_ms=median_ms(lambda rows=rows: low.q_values(rows)))
-    commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True, cwd=BENCHMARKS)
+        timings[batch] = dict(fp32_ms=median_ms(lambda rows=rows: full.q_values(rows), repeats=40, warmup=8),
+                              low_ms=median_ms(lambda rows=rows: low.q_values(rows), repeats=40, warmup=8))
     results = dict(
         command="python benchmarks/bench_opponent.py" + (f" --steps {args.steps}" if args.steps != 300 else ""),
-        torch=th.__version__, commit=commit.stdout.strip() or "unknown",
+        torch=th.__version__, commit=git_commit(),
         low_precision=repr(low), n_observations=len(observations),
         greedy_agreement=float(np.mean(q_full.argmax(1) == q_low.argmax(1))),
         max_abs_q_difference=float(np.abs(q_full - q_low).max()), max_abs_q=float(np.abs(q_full).max()),

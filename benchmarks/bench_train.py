@@ -37,12 +37,14 @@ import json
 import os
 import platform
 import statistics
+import subprocess
 import sys
 import time
 from pathlib import Path
 from typing import Any, Callable, Dict, Iterator, List
 
 import torch as th
+from bench_heat import median_ms
 
 RESULTS_DIR = Path(__file__).resolve().parent / "results"
 N_AGENTS, N_OPPONENTS, MAP_SIZE, N_ENVS = 8, 8, 12, 4
@@ -178,17 +180,15 @@ def encoder_costs(repeats: int = 7) -> Dict[str, float]:
         th.set_num_threads(threads)
         encoder = GridCNN(space, precision=precision)
         suffix = "" if threads == 1 else f"_{threads}_threads"
-        for kind in ("forward", "forward_backward"):
-            times = []
-            for _ in range(repeats + 2):
-                start = time.perf_counter()
-                if kind == "forward":
-                    with th.no_grad():
-                        encoder(observations)
-                else:
-                    encoder(observations).sum().backward()
-                times.append(time.perf_counter() - start)
-            costs[f"{precision}_{kind}{suffix}_ms"] = 1000 * statistics.median(times[2:])
+        def forward(encoder: Any = encoder) -> None:
+            with th.no_grad():
+                encoder(observations)
+
+        def forward_backward(encoder: Any = encoder) -> None:
+            encoder(observations).sum().backward()
+
+        for kind, call in (("forward", forward), ("forward_backward", forward_backward)):
+            costs[f"{precision}_{kind}{suffix}_ms"] = median_ms(call, repeats=repeats, warmup=2)
     th.set_num_threads(1)
     return costs
 
@@ -367,6 +367,12 @@ def markdown(results: Dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
+def git_commit() -> str:
+    """:return: the checkout's short commit hash ("unknown" outside git)."""
+    result = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True, cwd=RESULTS_DIR.parent)
+    return result.stdout.strip() or "unknown"
+
+
 def cpu_flags() -> str:
     from sb3_coolman.common.precision import cpu_has_native_bf16
 
@@ -386,8 +392,6 @@ def main(argv: List[str] = None) -> Dict[str, Any]:
     args = parser.parse_args(argv)
     OPPONENT = args.opponent
 
-    import subprocess
-
     import stable_baselines3
 
     load_start = os.getloadavg()
@@ -395,11 +399,9 @@ def main(argv: List[str] = None) -> Dict[str, Any]:
     battle = run_battle(args, print)
     mpe = {} if args.no_mpe else run_mpe(args, print)
     load_end = os.getloadavg()
-    commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True,
-                            cwd=Path(__file__).parent).stdout.strip() or "unknown"
     results = dict(
         command="python benchmarks/bench_train.py" + ("" if not argv else " " + " ".join(argv)),
-        commit=commit,
+        commit=git_commit(),
         machine=dict(platform=platform.platform(), cpu_count=os.cpu_count(), cpu_flags=cpu_flags(),
                      python=platform.python_version(), torch=th.__version__,
                      stable_baselines3=stable_baselines3.__version__, load_start=list(load_start), load_end=list(load_end)),

@@ -827,13 +827,13 @@ class Runner:
     def _scale_jobs(self) -> list[Job]:
         jobs = []
         for scale in self.campaign.scale:
-            sources = self._scale_sources(scale)
             if not self._scale_selected(scale):
                 continue
+            waiting = [path.parent.name for path in self._scale_sources(scale) if not path.is_file()]
             if self._scale_done(scale):
                 self.log(f"[scale {scale['name']}] done already")
-            elif not self._scale_ready(scale):
-                self.log(f"[scale {scale['name']}] waits for {[p.parent.name for p in sources if not p.is_file()]}")
+            elif waiting:
+                self.log(f"[scale {scale['name']}] waits for {waiting}")
             else:
                 jobs.append(Job(key=f"scale {scale['name']}", folder=self.runs_dir / f"_scale_{scale['name']}",
                                 phases=["scale", "finish"], scale=scale))

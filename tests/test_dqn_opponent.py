@@ -345,18 +345,12 @@ def test_given_opponent_actions_are_checked_used_once_and_dropped_at_reset():
 
 
 def _battle_observations(n_steps: int = 60) -> np.ndarray:
-    """The blue team's observations of a short battle against the DQN team (what the opponent really sees)."""
-    env = BattleEnv(n_agents=8, n_opponents=8, map_size=12, opponent="dqn", seed=3)
-    env.reset(seed=3)
-    rng = np.random.default_rng(3)
-    seen = []
-    for _ in range(n_steps):
-        seen.append(env.opponent_inputs().observations)
-        env.step({agent: int(rng.integers(0, 21)) for agent in env.agents})
-        if not env.agents:
-            env.reset()
-    env.close()
-    return np.concatenate([obs for obs in seen if len(obs)])
+    """The blue team's observations of a short battle against the DQN team (what the opponent really sees), as
+    ``benchmarks/bench_opponent.py`` measures the agreement on."""
+    spec = importlib.util.spec_from_file_location("bench_opponent", REPO_ROOT / "benchmarks" / "bench_opponent.py")
+    bench_opponent = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(bench_opponent)
+    return bench_opponent.battle_observations(n_steps)
 
 
 def test_low_precision_opponent_is_autocast_with_weights_cast_once_and_float32_stays_the_default():
