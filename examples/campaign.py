@@ -386,15 +386,43 @@ def write_state(run_dir: Path, state: dict[str, Any]) -> None:
     os.replace(temporary, run_dir / "state.json")
 
 
-def run_status(spec: RunSpec, run_dir: Path) -> tuple[str, str]:
+def committed_results(spec: RunSpec, results_dir: Optional[Path]) -> Optional[Path]:
+    """
+    A run finished on another machine (or in a checkout laid anew) left only what the runner copied into the
+    results: its ``run.json`` with the full budget of agent-steps and, when it is evaluated, its ``evaluation.csv``.
+
+    :param spec: the run.
+    :param results_dir: the campaign's results folder (``None``: do not look).
+    :return: the run's results folder when they are complete, else ``None``.
+    """
+    if results_dir is None:
+        return None
+    target = Path(results_dir) / spec.run_id
+    try:
+        run = json.loads((target / "run.json").read_text())
+    except (FileNotFoundError, ValueError):
+        return None
+    complete = (run.get("agent_steps") or 0) >= spec.n_timesteps and run.get("algo") == spec.algo
+    evaluated = not spec.evaluate or (target / "evaluation.csv").is_file()
+    return target if complete and evaluated else None
+
+
+def run_status(spec: RunSpec, run_dir: Path, results_dir: Optional[Path] = None) -> tuple[str, str]:
     """
     What a run needs next.
 
+    :param spec: the run.
+    :param run_dir: its folder under the runs folder.
+    :param results_dir: the campaign's results folder: a run whose complete results are there is done even when its
+        run folder is not on this machine (:func:`committed_results`), so that a new machine does not train it again.
     :return: ``(status, reason)``, status one of ``done``, ``skip`` (its conf file does not exist yet), ``locked``,
         ``train`` (new), ``restart`` (a folder without a readable model), ``resume``, ``evaluate``.
     """
     if (run_dir / DONE).is_file():
         return "done", "finished (done.json)"
+    committed = committed_results(spec, results_dir)
+    if committed is not None:
+        return "done", f"finished elsewhere: its results are in {committed} (its models are not in {run_dir})"
     if spec.conf is not None and not spec.conf.is_file():
         hint = f": {spec.conf_hint}" if spec.conf_hint else ""
         return "skip", f"its conf file {spec.conf} does not exist yet{hint}"
@@ -683,7 +711,7 @@ class Runner:
 
     def plan(self) -> list[tuple[RunSpec, str, str]]:
         """:return: ``(run, status, reason)`` of every run (see :func:`run_status`)."""
-        return [(spec, *run_status(spec, self.runs_dir / spec.run_id)) for spec in self.specs()]
+        return [(spec, *run_status(spec, self.runs_dir / spec.run_id, self.results_dir)) for spec in self.specs()]
 
     def print_plan(self) -> None:
         counts: dict[str, int] = {}
@@ -808,6 +836,9 @@ class Runner:
         if result.returncode != 0:
             self.log(f"WARNING: git commit of {path} failed: {(result.stderr or result.stdout).strip()}")
 
+    def _spec(self, run_id: str) -> Optional[RunSpec]:
+        return next((spec for spec in self.campaign.runs if spec.run_id == run_id), None)
+
     def _scale_done(self, job: dict[str, Any]) -> bool:
         return (self.runs_dir / f"_scale_{job['name']}" / DONE).is_file()
 
@@ -830,8 +861,14 @@ class Runner:
             if not self._scale_selected(scale):
                 continue
             waiting = [path.parent.name for path in self._scale_sources(scale) if not path.is_file()]
+            elsewhere = [run_id for run_id in waiting
+                         if self._spec(run_id) is not None and committed_results(self._spec(run_id), self.results_dir)]
             if self._scale_done(scale):
                 self.log(f"[scale {scale['name']}] done already")
+            elif elsewhere:
+                self.log(f"[scale {scale['name']}] cannot run here: {elsewhere} finished elsewhere and their models are "
+                         f"not in {self.runs_dir}; to deploy them, move their results folders out of {self.results_dir} "
+                         "and train them again")
             elif waiting:
                 self.log(f"[scale {scale['name']}] waits for {waiting}")
             else:
@@ -846,7 +883,8 @@ class Runner:
             while pending and len(self.active) < self.parallel and self.stopping is None:
                 job = pending.pop(0)
                 if job.spec is not None:
-                    status, reason = run_status(job.spec, job.folder)  # again: another runner may have taken it
+                    # again: another runner may have taken it
+                    status, reason = run_status(job.spec, job.folder, self.results_dir)
                     if status in ("done", "skip", "locked"):
                         self.log(f"[{job.key}] {status}: {reason}")
                         continue

@@ -186,6 +186,43 @@ def test_status_of_a_folder_killed_before_its_first_save_is_restart(tmp_path):
     assert campaign.run_status(spec, run_dir)[0] == "done"
 
 
+def test_a_run_whose_results_are_committed_is_done_on_a_machine_without_its_folder(tmp_path):
+    """A new machine (runs folder gone, checkout laid anew) must not train again what the repository holds."""
+    scale = [{"name": "t0", "runs": ["coolman"], "seed": 0, "team_sizes": [2]}]
+    loaded = campaign.load_campaign(write_campaign(tmp_path, scale=scale))
+    spec = loaded.runs[0]
+    runs, results = tmp_path / "runs", tmp_path / "results"
+    target = results / spec.run_id
+    target.mkdir(parents=True)
+    run = {"run_id": spec.run_id, "algo": spec.algo, "agent_steps": spec.n_timesteps - 1}
+    (target / "run.json").write_text(json.dumps(run))
+    # short of the budget, or not evaluated: trained again
+    assert campaign.run_status(spec, runs / spec.run_id, results)[0] == "train"
+    (target / "run.json").write_text(json.dumps({**run, "agent_steps": spec.n_timesteps}))
+    assert campaign.run_status(spec, runs / spec.run_id, results)[0] == "train"
+    columns = ["label", "algo", "respawn",
+               *(f"{metric}{end}" for metric in campaign.SUMMARY_METRICS for end in ("", "_low", "_high"))]
+    with open(target / "evaluation.csv", "w", newline="") as file:
+        writer = csv.DictWriter(file, fieldnames=columns)
+        writer.writeheader()
+        writer.writerow({**dict.fromkeys(columns, 0.5), "label": "coolman", "algo": spec.algo, "respawn": True})
+    status, reason = campaign.run_status(spec, runs / spec.run_id, results)
+    assert status == "done" and str(target) in reason
+    # without the results folder (the old call) it still looks new
+    assert campaign.run_status(spec, runs / spec.run_id)[0] == "train"
+    # another algorithm under the same run id is not this run
+    (target / "run.json").write_text(json.dumps({**run, "agent_steps": spec.n_timesteps, "algo": "dqn"}))
+    assert campaign.run_status(spec, runs / spec.run_id, results)[0] == "train"
+    (target / "run.json").write_text(json.dumps({**run, "agent_steps": spec.n_timesteps}))
+    lines = []
+    runner = campaign.Runner(loaded, runs, results, python="/bin/false", only=["coolman"], log=lines.append)
+    assert runner.run() == 0
+    assert not (runs / spec.run_id / "train.log").exists(), "a committed run was trained again"
+    assert any(f"[{spec.run_id}] done: finished elsewhere" in line for line in lines)
+    # its model is not here: the deployment says so instead of waiting for a run that will never finish here
+    assert any("[scale t0] cannot run here" in line and spec.run_id in line for line in lines)
+
+
 # ---------------------------------------------------------------------------------------------------------- locks
 
 
