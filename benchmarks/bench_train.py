@@ -164,10 +164,19 @@ def run_battle(args: argparse.Namespace, log: Callable[[str], None]) -> Dict[str
     return runs
 
 
+def fast_precision() -> str:
+    """The encoders' precision on the fast path here: ``"bf16"`` where ``precision="auto"`` turns autocast on."""
+    from sb3_coolman.common.precision import resolve_precision
+
+    return "fp32" if resolve_precision("auto", "cpu") is None else "bf16"
+
+
 def encoder_costs(repeats: int = 7) -> Dict[str, float]:
     """
     Wall-clock milliseconds of GridCNN on 1,024 battle observations: forward and forward + backward, fp32 and bf16 on
-    one thread, and bf16 on two threads (how far the encoder itself scales on this machine's two cores).
+    one thread, and the fast path's precision (:func:`fast_precision`) on two threads (how far the encoder itself
+    scales on this machine's two cores). Where bfloat16 is only emulated (no AMX or AVX-512 BF16) it is timed with
+    fewer repeats: it is there to show why ``"auto"`` keeps float32.
     """
     from gymnasium import spaces
 
@@ -175,8 +184,9 @@ def encoder_costs(repeats: int = 7) -> Dict[str, float]:
 
     space = spaces.Box(0.0, 2.0, shape=(13, 13, 9))
     observations = th.rand(1024, 13, 13, 9)
-    costs = {}
-    for precision, threads in (("fp32", 1), ("bf16", 1), ("bf16", 2)):
+    fast = fast_precision()
+    costs: Dict[str, Any] = {"fast_precision": fast}
+    for precision, threads in (("fp32", 1), ("bf16", 1), (fast, 2)):
         th.set_num_threads(threads)
         encoder = GridCNN(space, precision=precision)
         suffix = "" if threads == 1 else f"_{threads}_threads"
@@ -187,8 +197,10 @@ def encoder_costs(repeats: int = 7) -> Dict[str, float]:
         def forward_backward(encoder: Any = encoder) -> None:
             encoder(observations).sum().backward()
 
+        emulated = precision != fast and precision == "bf16"
         for kind, call in (("forward", forward), ("forward_backward", forward_backward)):
-            costs[f"{precision}_{kind}{suffix}_ms"] = median_ms(call, repeats=repeats, warmup=2)
+            costs[f"{precision}_{kind}{suffix}_ms"] = median_ms(call, repeats=3 if emulated else repeats,
+                                                                warmup=1 if emulated else 2)
     th.set_num_threads(1)
     return costs
 
@@ -240,13 +252,15 @@ def summarise(battle: Dict[str, Any], mpe: Dict[str, Any], costs: Dict[str, floa
     coolman_over_separate = {mode: median_ratio(battle["CoolmanPPO"][mode], battle["PPO separate encoders"][mode])
                              for mode in MODES}
     # the encoders' floor: per agent-step, n_epochs fwd+bwd of 2 encoders (actor, critic) in training, plus one forward
-    # of each in the rollout (actor per step, target critic batched afterwards); bf16 costs of one core
-    core_ms_per_step = (N_EPOCHS * 2 * costs["bf16_forward_backward_ms"] + 2 * costs["bf16_forward_ms"]) / 1024
+    # of each in the rollout (actor per step, target critic batched afterwards); the fast path's costs on one core
+    # (results of runs before fast_precision was recorded were all bf16, on a CPU with AMX)
+    fast = costs.get("fast_precision", "bf16")
+    core_ms_per_step = (N_EPOCHS * 2 * costs[f"{fast}_forward_backward_ms"] + 2 * costs[f"{fast}_forward_ms"]) / 1024
     bound_two_cores = 2 * 1000 / core_ms_per_step
     bound_one_core = 1000 / core_ms_per_step
     # the same floor with the encoders' own two-thread times: what two cores give the encoder here, not twice one
-    two_thread_ms_per_step = (N_EPOCHS * 2 * costs.get("bf16_forward_backward_2_threads_ms", float("nan"))
-                              + 2 * costs.get("bf16_forward_2_threads_ms", float("nan"))) / 1024
+    two_thread_ms_per_step = (N_EPOCHS * 2 * costs.get(f"{fast}_forward_backward_2_threads_ms", float("nan"))
+                              + 2 * costs.get(f"{fast}_forward_2_threads_ms", float("nan"))) / 1024
     bound_two_threads = 1000 / two_thread_ms_per_step
     return dict(
         median_agent_steps_per_s=median,
@@ -266,18 +280,20 @@ def summarise(battle: Dict[str, Any], mpe: Dict[str, Any], costs: Dict[str, floa
 
 
 GOALS = {"CoolmanPPO": 4.0, "DGN": 4.0, "DQN": 3.0}
+PRECISION_NAMES = {"fp32": "float32", "bf16": "bfloat16"}
 
 
 def two_thread_lines(costs: Dict[str, float], bound: Dict[str, float], share: Dict[str, float]) -> List[str]:
     """The bound with the encoder's own two-thread times (absent from results of runs before it was measured)."""
-    if "bf16_forward_backward_2_threads_ms" not in costs:
+    fast = costs.get("fast_precision", "bf16")
+    if f"{fast}_forward_backward_2_threads_ms" not in costs:
         return []
-    scaling = costs["bf16_forward_backward_ms"] / costs["bf16_forward_backward_2_threads_ms"]
+    scaling = costs[f"{fast}_forward_backward_ms"] / costs[f"{fast}_forward_backward_2_threads_ms"]
     return [
-        f"The encoder itself on two threads: bfloat16 forward + backward "
-        f"{costs['bf16_forward_backward_2_threads_ms']:.0f} ms, a {scaling:.2f}x speed-up over one thread"
+        f"The encoder itself on two threads: {PRECISION_NAMES[fast]} forward + backward "
+        f"{costs[f'{fast}_forward_backward_2_threads_ms']:.0f} ms, a {scaling:.2f}x speed-up over one thread"
         + (" (two cores do not double it here)" if scaling < 1.8 else "") + ", forward "
-        f"{costs['bf16_forward_2_threads_ms']:.0f} ms. With those times the encoders cap two threads at "
+        f"{costs[f'{fast}_forward_2_threads_ms']:.0f} ms. With those times the encoders cap two threads at "
         f"{bound['two_threads_measured']:,.0f} agent-steps/s; CoolmanPPO with two threads reaches "
         f"{share['two_threads_measured']:.0%} of that.",
         "",
@@ -291,7 +307,8 @@ def markdown(results: Dict[str, Any]) -> str:
         "# Training throughput: float32 against the fast path",
         "",
         f"Command: `{results['command']}` ({results['settings']['repeats']} interleaved rounds, order rotated, medians; "
-        f"{machine['cpu_count']} CPUs ({machine['cpu_flags']}), Python {machine['python']}, torch {machine['torch']}, "
+        f"{machine['cpu_count']} CPUs ({machine.get('cpu_model', 'model not recorded')}, {machine['cpu_flags']}), "
+        f"Python {machine['python']}, torch {machine['torch']}, "
         f"stable-baselines3 {machine['stable_baselines3']}; load average {machine['load_start'][0]:.1f} at the start, "
         f"{machine['load_end'][0]:.1f} at the end; commit {results['commit']}).",
         "",
@@ -329,8 +346,12 @@ def markdown(results: Dict[str, Any]) -> str:
         "",
         f"GridCNN (Table 3's encoder) on 1,024 observations, one thread: float32 forward {costs['fp32_forward_ms']:.0f} ms, "
         f"forward + backward {costs['fp32_forward_backward_ms']:.0f} ms; bfloat16 forward {costs['bf16_forward_ms']:.0f} ms, "
-        f"forward + backward {costs['bf16_forward_backward_ms']:.0f} ms. Per agent-step CoolmanPPO runs {N_EPOCHS} epochs of "
-        "forward + backward through two encoders (actor and critic) and one forward of each in the rollout: "
+        f"forward + backward {costs['bf16_forward_backward_ms']:.0f} ms"
+        + ("" if costs.get("fast_precision", "bf16") == "bf16" else
+           " (emulated: this CPU has no native bfloat16, so `precision=\"auto\"` keeps float32 and so does the bound)")
+        + f". Per agent-step CoolmanPPO runs {N_EPOCHS} epochs of "
+        f"forward + backward through two encoders (actor and critic) and one forward of each in the rollout, in "
+        f"{PRECISION_NAMES[costs.get('fast_precision', 'bf16')]}: "
         f"{summary['core_ms_per_agent_step']:.2f} core-ms, so the encoders alone cap it at {bound['one_core']:,.0f} "
         f"agent-steps/s on one core and {bound['two_cores']:,.0f} on two. Measured: {share['one_thread']:.0%} of the "
         f"one-core bound with one thread, {share['two_threads']:.0%} of the two-core bound with two (goal 80%). The "
@@ -379,6 +400,15 @@ def cpu_flags() -> str:
     return "native bfloat16" if cpu_has_native_bf16() else "no native bfloat16"
 
 
+def cpu_model() -> str:
+    """The CPU's model name from ``/proc/cpuinfo`` (``"unknown"`` where it cannot be read)."""
+    try:
+        with open("/proc/cpuinfo") as cpuinfo:
+            return next((line.split(":", 1)[1].strip() for line in cpuinfo if line.startswith("model name")), "unknown")
+    except OSError:
+        return "unknown"
+
+
 def main(argv: List[str] = None) -> Dict[str, Any]:
     global OPPONENT
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -402,7 +432,7 @@ def main(argv: List[str] = None) -> Dict[str, Any]:
     results = dict(
         command="python benchmarks/bench_train.py" + ("" if not argv else " " + " ".join(argv)),
         commit=git_commit(),
-        machine=dict(platform=platform.platform(), cpu_count=os.cpu_count(), cpu_flags=cpu_flags(),
+        machine=dict(platform=platform.platform(), cpu_count=os.cpu_count(), cpu_model=cpu_model(), cpu_flags=cpu_flags(),
                      python=platform.python_version(), torch=th.__version__,
                      stable_baselines3=stable_baselines3.__version__, load_start=list(load_start), load_end=list(load_end)),
         settings=dict(rollouts=args.rollouts, repeats=args.repeats, seed=args.seed, opponent=args.opponent),
@@ -413,8 +443,12 @@ def main(argv: List[str] = None) -> Dict[str, Any]:
     print(report)
     if not args.no_write:
         RESULTS_DIR.mkdir(parents=True, exist_ok=True)
-        # the default opponent's results under the plain name, another opponent's beside them
+        # the default opponent's results under the plain name, another opponent's beside them; a CPU without native
+        # bfloat16 (where the fast path is float32) beside those of the CPU with AMX the speed issue was measured on
         stem = "bench_train" if args.opponent == OPPONENT_DEFAULT else f"bench_train_{args.opponent}_opponent"
+        from sb3_coolman.common.precision import cpu_has_native_bf16
+
+        stem += "" if cpu_has_native_bf16() else "_no_native_bf16"
         (RESULTS_DIR / f"{stem}.json").write_text(json.dumps(results, indent=2) + "\n")
         (RESULTS_DIR / f"{stem}.md").write_text(report)
     return results
