@@ -300,6 +300,21 @@ def two_thread_lines(costs: Dict[str, float], bound: Dict[str, float], share: Di
     ]
 
 
+def goal_against_bound_lines(median: Dict[str, Dict[str, float]], bound: Dict[str, float]) -> List[str]:
+    """Whether CoolmanPPO's speed-up goal fits under the encoders' two-core bound at all on this machine."""
+    baseline = median["CoolmanPPO"]["fp32, 1 thread"]
+    ceiling = bound["two_cores"] / baseline
+    if ceiling >= GOALS["CoolmanPPO"]:
+        return []
+    return [
+        f"Here the goal is out of reach whatever the code does: {GOALS['CoolmanPPO']:.0f}x the float32 one-thread "
+        f"figure would be {GOALS['CoolmanPPO'] * baseline:,.0f} agent-steps/s, and the encoders alone cap two cores "
+        f"at {bound['two_cores']:,.0f} ({ceiling:.2f}x). Only fewer multiply-adds per agent-step (the "
+        "hyperparameters below) or faster arithmetic (native bfloat16, a GPU) move it.",
+        "",
+    ]
+
+
 def markdown(results: Dict[str, Any]) -> str:
     machine, summary = results["machine"], results["summary"]
     median, speedup = summary["median_agent_steps_per_s"], summary["speedup_over_fp32_one_thread"]
@@ -359,6 +374,7 @@ def markdown(results: Dict[str, Any]) -> str:
         "battle's single-threaded share and the threads' synchronisation on small ops.",
         "",
         *two_thread_lines(costs, bound, share),
+        *goal_against_bound_lines(median, bound),
         "What moves the bound: it is proportional to `n_epochs` (4 here, SB3's default 10 would cut it by 2.4x) and to "
         "the number of encoders: `share_features_extractor=True` (one encoder for actor and critic) halves the "
         "encoder work, at the cost of value gradients steering the actor's features.",
