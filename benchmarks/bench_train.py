@@ -416,15 +416,6 @@ def cpu_flags() -> str:
     return "native bfloat16" if cpu_has_native_bf16() else "no native bfloat16"
 
 
-def cpu_model() -> str:
-    """The CPU's model name from ``/proc/cpuinfo`` (``"unknown"`` where it cannot be read)."""
-    try:
-        with open("/proc/cpuinfo") as cpuinfo:
-            return next((line.split(":", 1)[1].strip() for line in cpuinfo if line.startswith("model name")), "unknown")
-    except OSError:
-        return "unknown"
-
-
 def main(argv: List[str] = None) -> Dict[str, Any]:
     global OPPONENT
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -440,6 +431,8 @@ def main(argv: List[str] = None) -> Dict[str, Any]:
 
     import stable_baselines3
 
+    from sb3_coolman.common.precision import cpu_model_name
+
     load_start = os.getloadavg()
     costs = encoder_costs()
     battle = run_battle(args, print)
@@ -448,7 +441,7 @@ def main(argv: List[str] = None) -> Dict[str, Any]:
     results = dict(
         command="python benchmarks/bench_train.py" + ("" if not argv else " " + " ".join(argv)),
         commit=git_commit(),
-        machine=dict(platform=platform.platform(), cpu_count=os.cpu_count(), cpu_model=cpu_model(), cpu_flags=cpu_flags(),
+        machine=dict(platform=platform.platform(), cpu_count=os.cpu_count(), cpu_model=cpu_model_name(), cpu_flags=cpu_flags(),
                      python=platform.python_version(), torch=th.__version__,
                      stable_baselines3=stable_baselines3.__version__, load_start=list(load_start), load_end=list(load_end)),
         settings=dict(rollouts=args.rollouts, repeats=args.repeats, seed=args.seed, opponent=args.opponent),

@@ -542,13 +542,17 @@ def copy_results(spec: RunSpec, run_dir: Path, results_dir: Path) -> Path:
             shutil.copy2(source_folder / name, target / name)
     if (run_dir / "evaluation.csv").is_file():
         shutil.copy2(run_dir / "evaluation.csv", target / "evaluation.csv")
+    from sb3_coolman.common.precision import machine_summary
+
     state = read_state(run_dir)
     final = model_path(spec, run_dir)
     run = dict(run_id=spec.run_id, entry=spec.entry, label=spec.label, algo=spec.algo, env=spec.env, seed=spec.seed,
                n_timesteps=spec.n_timesteps, agent_steps=zoo.model_steps(final) if final.is_file() else None,
                train_wall_seconds=round(sum(segment["seconds"] for segment in state.get("segments", [])), 1),
                train_segments=len(state.get("segments", [])), evaluate_wall_seconds=state.get("evaluate_seconds"),
-               commit=git_commit_hash(), finished=time.strftime("%Y-%m-%dT%H:%M:%S"), run_folder=str(folder))
+               commit=git_commit_hash(), finished=time.strftime("%Y-%m-%dT%H:%M:%S"), run_folder=str(folder),
+               # the runner's machine, normally the training's: without native bfloat16 precision="auto" is float32
+               machine=machine_summary())
     (target / "run.json").write_text(json.dumps(run, indent=2) + "\n")
     return target
 

@@ -290,6 +290,9 @@ def test_run_then_skip_then_resume_an_interrupted_run(tmp_path):
         assert sorted(line.split(",")[5] for line in file.readlines()[1:]) == ["False", "True"]  # both protocols
     run = json.loads((results / "coolman_s0" / "run.json").read_text())
     assert run["agent_steps"] >= 96 and run["train_wall_seconds"] > 0 and run["seed"] == 0
+    # where it ran: on a CPU without native bfloat16 precision="auto" trained it in float32
+    assert run["machine"]["auto_precision_cpu"] == ("bf16" if run["machine"]["native_bf16"] else "fp32")
+    assert run["machine"]["cpu"] and run["machine"]["torch"]
     assert "coolman" in (results / "summary.md").read_text() and (results / "summary.csv").is_file()
     train_log = (run_dir / "train.log").read_text()
 

@@ -16,6 +16,7 @@ benchmarks/results/bench_train_no_native_bf16.md).
 
 import functools
 import inspect
+import os
 from contextlib import nullcontext
 from typing import Any, ContextManager, Optional, Union
 
@@ -37,6 +38,26 @@ def cpu_has_native_bf16() -> bool:
     except OSError:
         return False
     return bool(flags & {"amx_bf16", "avx512_bf16"})
+
+
+@functools.lru_cache(maxsize=1)
+def cpu_model_name() -> str:
+    """The CPU's model name from ``/proc/cpuinfo`` on Linux (``"unknown"`` where it cannot be read)."""
+    try:
+        with open("/proc/cpuinfo") as cpuinfo:
+            return next((line.split(":", 1)[1].strip() for line in cpuinfo if line.startswith("model name")), "unknown")
+    except OSError:
+        return "unknown"
+
+
+def machine_summary() -> dict[str, Any]:
+    """
+    What a run's numbers depend on here, for its records: the CPU, whether it has native bfloat16 (which decides
+    what ``precision="auto"`` does on it), the cores and the torch build.
+    """
+    return dict(cpu=cpu_model_name(), cpu_count=os.cpu_count(), native_bf16=cpu_has_native_bf16(),
+                auto_precision_cpu="bf16" if cpu_has_native_bf16() else "fp32", torch=th.__version__,
+                cuda=th.cuda.get_device_name(0) if th.cuda.is_available() else None)
 
 
 def resolve_precision(precision: str, device: Union[th.device, str]) -> Optional[th.dtype]:
