@@ -919,14 +919,18 @@ class Runner:
         return [*first, *(["evaluate"] if spec.evaluate else []), "finish"]
 
     def plot(self) -> None:
-        """Draw the ``plots`` entries from the finished runs (examples/plot_curves.py)."""
+        """
+        Draw the ``plots`` entries from the finished runs (examples/plot_curves.py), read from their results folders
+        (the config, monitor CSV and evaluations every finished run leaves there), so that a figure holds every
+        finished run, also those trained on another machine, not only the runs whose folders are here.
+        """
         for job in self.campaign.plots:
             folders, labels = [], []
             for entry in job["runs"]:
                 for spec in self.campaign.entry_runs(entry):
-                    run_dir = self.runs_dir / spec.run_id
-                    if (run_dir / DONE).is_file() and train_folder(spec, run_dir) is not None:
-                        folders.append(str(train_folder(spec, run_dir)))
+                    finished = committed_results(spec, self.results_dir)
+                    if finished is not None:
+                        folders.append(str(finished))
                         labels.append(spec.label)
             if not folders:
                 self.log(f"[plot {job['name']}] no finished run yet")
