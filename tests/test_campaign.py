@@ -223,6 +223,27 @@ def test_a_run_whose_results_are_committed_is_done_on_a_machine_without_its_fold
     assert any("[scale t0] cannot run here" in line and spec.run_id in line for line in lines)
 
 
+def test_plots_are_drawn_from_the_results_folders_of_every_finished_run(tmp_path, monkeypatch):
+    """A figure redrawn on a new machine keeps the runs finished elsewhere (their run folders are not here)."""
+    loaded = campaign.load_campaign(write_campaign(tmp_path, plots=[{"name": "curves", "runs": ["coolman"]}]))
+    spec = loaded.runs[0]
+    results = tmp_path / "results"
+    (results / spec.run_id).mkdir(parents=True)
+    commands = []
+    monkeypatch.setattr(campaign.subprocess, "run",
+                        lambda command, **kwargs: commands.append(command) or subprocess.CompletedProcess(command, 0))
+    lines = []
+    runner = campaign.Runner(loaded, tmp_path / "runs", results, python=sys.executable, log=lines.append)
+    runner.plot()
+    assert not commands and any("no finished run yet" in line for line in lines)
+    (results / spec.run_id / "run.json").write_text(
+        json.dumps({"run_id": spec.run_id, "algo": spec.algo, "agent_steps": spec.n_timesteps}))
+    (results / spec.run_id / "evaluation.csv").write_text("respawn\nTrue\n")
+    runner.plot()
+    (command,) = commands
+    assert command[command.index("--runs") + 1] == str(results / spec.run_id)
+
+
 # ---------------------------------------------------------------------------------------------------------- locks
 
 
