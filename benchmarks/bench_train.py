@@ -13,21 +13,24 @@ frozen DQN team, which every run of the reproduction trains against; ``--opponen
 Columns (modes): ``fp32, 1 thread`` (the baseline, the code as the speed issue found it: ``precision="fp32"``,
 GridCNN without autocast, Adam as SB3 builds it, the opponent team asked copy by copy, ``batch_opponents=False``,
 DGN's relation layers gathering keys and values),
-``fast, 1 thread`` (the defaults: ``precision="auto"``, which is bfloat16 autocast of the encoders on this CPU with
-AMX, fused Adam, the rollout changes, one opponent forward pass for all copies, DGN's dense attention for small
-groups; SB3's PPO/DQN get the encoder's part
-through ``GridCNN(precision="auto")``), and ``fast, 2 threads``. Every timed run builds a fresh env and model, warms
-it up (not timed), then times ``learn``; runs are interleaved and the order rotates every round so that machine
-noise hits all alike; medians are reported, and ratios are medians of per-round ratios.
+``fast, 1 thread`` (the defaults: ``precision="auto"``, which is bfloat16 autocast of the encoders on a CPU with
+native bfloat16 such as the AMX one the speed issue was measured on, float32 on others, fused Adam, the rollout
+changes, one opponent forward pass for all copies, DGN's dense attention for small groups; SB3's PPO/DQN get the
+encoder's part through ``GridCNN(precision="auto")``), and ``fast, 2 threads``. Every timed run builds a fresh env
+and model, warms it up (not timed), then times ``learn``; runs are interleaved and the order rotates every round so
+that machine noise hits all alike; medians are reported, and ratios are medians of per-round ratios.
 
 Also measured: the encoder's own cost (GridCNN forward and forward + backward on 1,024 observations, fp32 and bf16
-on one thread, bf16 on two), from which the bound on CoolmanPPO's throughput follows (see the report; the two-thread
-times say how far two cores speed up the encoder itself), and a small MLP env (PettingZoo
+on one thread, the fast path's precision on two), from which the bound on CoolmanPPO's throughput follows (see the
+report; the two-thread times say how far two cores speed up the encoder itself), and a small MLP env (PettingZoo
 MPE ``simple_spread``, N = 3, 8 copies) where the group critic's small ops, not encoders, are the cost: CoolmanPPO
 against SB3 PPO with the same networks, batch and one thread. Usage::
 
     python benchmarks/bench_train.py                   # writes benchmarks/results/bench_train.{md,json}
     python benchmarks/bench_train.py --opponent random     # the battle alone: bench_train_random_opponent.{md,json}
+
+A CPU with AMX writes the plain names; one with AVX-512 BF16 alone adds ``_avx512_bf16``, one without native
+bfloat16 ``_no_native_bf16`` (e.g. ``bench_train_no_native_bf16.md``), so that each kind of CPU keeps its results.
     python benchmarks/bench_train.py --repeats 1 --no-write
 """
 
@@ -452,12 +455,12 @@ def main(argv: List[str] = None) -> Dict[str, Any]:
     print(report)
     if not args.no_write:
         RESULTS_DIR.mkdir(parents=True, exist_ok=True)
-        # the default opponent's results under the plain name, another opponent's beside them; a CPU without native
-        # bfloat16 (where the fast path is float32) beside those of the CPU with AMX the speed issue was measured on
-        stem = "bench_train" if args.opponent == OPPONENT_DEFAULT else f"bench_train_{args.opponent}_opponent"
-        from sb3_coolman.common.precision import cpu_has_native_bf16
+        # the default opponent's results under the plain name, another opponent's beside them; other kinds of CPU
+        # beside those of the CPU with AMX the speed issue was measured on
+        from sb3_coolman.common.precision import cpu_bf16_support
 
-        stem += "" if cpu_has_native_bf16() else "_no_native_bf16"
+        stem = "bench_train" if args.opponent == OPPONENT_DEFAULT else f"bench_train_{args.opponent}_opponent"
+        stem += {"amx": "", "avx512_bf16": "_avx512_bf16", "none": "_no_native_bf16"}[cpu_bf16_support()]
         (RESULTS_DIR / f"{stem}.json").write_text(json.dumps(results, indent=2) + "\n")
         (RESULTS_DIR / f"{stem}.md").write_text(report)
     return results

@@ -389,20 +389,24 @@ def write_state(run_dir: Path, state: dict[str, Any]) -> None:
 def committed_results(spec: RunSpec, results_dir: Optional[Path]) -> Optional[Path]:
     """
     A run finished on another machine (or in a checkout laid anew) left only what the runner copied into the
-    results: its ``run.json`` with the full budget of agent-steps and, when it is evaluated, its ``evaluation.csv``.
+    results: its ``run.json`` (the same algorithm, env, seed and budget, all of the budget trained) and, when it is
+    evaluated, its ``evaluation.csv``. A change of an entry's hyperparameters under the same name is not detected
+    (no more than by ``done.json``): rename the entry.
 
     :param spec: the run.
     :param results_dir: the campaign's results folder (``None``: do not look).
-    :return: the run's results folder when they are complete, else ``None``.
+    :return: the run's results folder when they are complete, else ``None`` (also for an entry without a budget).
     """
-    if results_dir is None:
+    if results_dir is None or spec.n_timesteps is None:
         return None
     target = Path(results_dir) / spec.run_id
     try:
         run = json.loads((target / "run.json").read_text())
     except (FileNotFoundError, ValueError):
         return None
-    complete = (run.get("agent_steps") or 0) >= spec.n_timesteps and run.get("algo") == spec.algo
+    same_run = all(run.get(key) == value for key, value in
+                   dict(algo=spec.algo, env=spec.env, seed=spec.seed, n_timesteps=spec.n_timesteps).items())
+    complete = same_run and (run.get("agent_steps") or 0) >= spec.n_timesteps
     evaluated = not spec.evaluate or (target / "evaluation.csv").is_file()
     return target if complete and evaluated else None
 
@@ -422,7 +426,8 @@ def run_status(spec: RunSpec, run_dir: Path, results_dir: Optional[Path] = None)
         return "done", "finished (done.json)"
     committed = committed_results(spec, results_dir)
     if committed is not None:
-        return "done", f"finished elsewhere: its results are in {committed} (its models are not in {run_dir})"
+        where = "here" if has_final_model(spec, run_dir) else f"not in {run_dir}"
+        return "done", f"finished: its results are in {committed} (its final model is {where})"
     if spec.conf is not None and not spec.conf.is_file():
         hint = f": {spec.conf_hint}" if spec.conf_hint else ""
         return "skip", f"its conf file {spec.conf} does not exist yet{hint}"
@@ -480,6 +485,11 @@ def model_path(spec: RunSpec, run_dir: Path, which: str = "final") -> Path:
     if folder is None:
         raise FileNotFoundError(f"{run_dir} holds no train.py run folder.")
     return folder / ("best_model.zip" if which == "best" else f"{spec.env}.zip")
+
+
+def has_final_model(spec: RunSpec, run_dir: Path) -> bool:
+    """Whether a run's final model is on this machine."""
+    return train_folder(spec, run_dir) is not None and model_path(spec, run_dir).is_file()
 
 
 def evaluate_command(spec: RunSpec, run_dir: Path, evaluation: dict[str, Any], python: str) -> list[str]:
@@ -551,8 +561,9 @@ def copy_results(spec: RunSpec, run_dir: Path, results_dir: Path) -> Path:
                train_wall_seconds=round(sum(segment["seconds"] for segment in state.get("segments", [])), 1),
                train_segments=len(state.get("segments", [])), evaluate_wall_seconds=state.get("evaluate_seconds"),
                commit=git_commit_hash(), finished=time.strftime("%Y-%m-%dT%H:%M:%S"), run_folder=str(folder),
-               # the runner's machine, normally the training's: without native bfloat16 precision="auto" is float32
-               machine=machine_summary())
+               # the machine that finished the run (its last segment; state.json has the segments): without native
+               # bfloat16, precision="auto" trains the encoders in float32 on the CPU
+               finished_on=machine_summary())
     (target / "run.json").write_text(json.dumps(run, indent=2) + "\n")
     return target
 
@@ -730,7 +741,8 @@ class Runner:
         for job in self.campaign.scale:
             if not self._scale_selected(job):
                 continue
-            state = "done" if self._scale_done(job) else "ready" if self._scale_ready(job) else "once those runs are done"
+            state = ("done" if self._scale_done(job) or self._scale_committed(job) else "ready" if self._scale_ready(job)
+                     else "once those runs are done")
             self.log(f"scale    {job['name']}: {', '.join(job['runs'])} (seed {job.get('seed', 0)}) to {job['team_sizes']} "
                      f"agents{' with respawn' if job.get('respawn', False) else ''}"
                      f"{', ' + job['map_mode'] + ' map' if 'map_mode' in job else ''}, {state}")
@@ -846,12 +858,33 @@ class Runner:
     def _scale_done(self, job: dict[str, Any]) -> bool:
         return (self.runs_dir / f"_scale_{job['name']}" / DONE).is_file()
 
+    def _scale_committed(self, job: dict[str, Any]) -> Optional[Path]:
+        """:return: the deployment's CSV in the results when it holds every team size of the entry (done elsewhere)."""
+        path = self.results_dir / f"scale_{job['name']}.csv"
+        try:
+            with open(path, newline="") as file:
+                sizes = {int(row["team_size"]) for row in csv.DictReader(file) if row.get("team_size")}
+        except (FileNotFoundError, KeyError, ValueError):
+            return None
+        return path if set(job["team_sizes"]) <= sizes else None
+
     def _scale_sources(self, job: dict[str, Any]) -> list[Path]:
         """:return: the ``done.json`` of every run a ``scale`` entry deploys."""
         return [self.runs_dir / f"{entry}_s{job.get('seed', 0)}" / DONE for entry in job["runs"]]
 
+    def _source_ready(self, done: Path) -> bool:
+        """A deployed run is ready when it is done here, or its results are committed and its final model is here."""
+        spec = self._spec(done.parent.name)
+        return done.is_file() or (spec is not None and committed_results(spec, self.results_dir) is not None
+                                  and has_final_model(spec, done.parent))
+
+    def _finished_without_model(self, done: Path) -> bool:
+        spec = self._spec(done.parent.name)
+        return (not done.is_file() and spec is not None and committed_results(spec, self.results_dir) is not None
+                and not has_final_model(spec, done.parent))
+
     def _scale_ready(self, job: dict[str, Any]) -> bool:
-        return all(path.is_file() for path in self._scale_sources(job))
+        return all(self._source_ready(path) for path in self._scale_sources(job))
 
     def _scale_selected(self, job: dict[str, Any]) -> bool:
         """Whether ``--only`` and ``--seeds`` leave a ``scale`` entry in (one of its runs, its seed)."""
@@ -864,15 +897,15 @@ class Runner:
         for scale in self.campaign.scale:
             if not self._scale_selected(scale):
                 continue
-            waiting = [path.parent.name for path in self._scale_sources(scale) if not path.is_file()]
-            elsewhere = [run_id for run_id in waiting
-                         if self._spec(run_id) is not None and committed_results(self._spec(run_id), self.results_dir)]
+            waiting = [path.parent.name for path in self._scale_sources(scale) if not self._source_ready(path)]
+            elsewhere = [path.parent.name for path in self._scale_sources(scale) if self._finished_without_model(path)]
             if self._scale_done(scale):
                 self.log(f"[scale {scale['name']}] done already")
+            elif self._scale_committed(scale):
+                self.log(f"[scale {scale['name']}] done: {self._scale_committed(scale)} is committed")
             elif elsewhere:
-                self.log(f"[scale {scale['name']}] cannot run here: {elsewhere} finished elsewhere and their models are "
-                         f"not in {self.runs_dir}; to deploy them, move their results folders out of {self.results_dir} "
-                         "and train them again")
+                self.log(f"[scale {scale['name']}] cannot run here: {elsewhere} finished, but their final models are not "
+                         f"in {self.runs_dir} (trained on another machine); copy their model zips there to deploy them")
             elif waiting:
                 self.log(f"[scale {scale['name']}] waits for {waiting}")
             else:

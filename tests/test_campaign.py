@@ -194,7 +194,8 @@ def test_a_run_whose_results_are_committed_is_done_on_a_machine_without_its_fold
     runs, results = tmp_path / "runs", tmp_path / "results"
     target = results / spec.run_id
     target.mkdir(parents=True)
-    run = {"run_id": spec.run_id, "algo": spec.algo, "agent_steps": spec.n_timesteps - 1}
+    run = {"run_id": spec.run_id, "algo": spec.algo, "env": spec.env, "seed": spec.seed, "n_timesteps": spec.n_timesteps,
+           "agent_steps": spec.n_timesteps - 1}
     (target / "run.json").write_text(json.dumps(run))
     # short of the budget, or not evaluated: trained again
     assert campaign.run_status(spec, runs / spec.run_id, results)[0] == "train"
@@ -210,17 +211,34 @@ def test_a_run_whose_results_are_committed_is_done_on_a_machine_without_its_fold
     assert status == "done" and str(target) in reason
     # without the results folder (the old call) it still looks new
     assert campaign.run_status(spec, runs / spec.run_id)[0] == "train"
-    # another algorithm under the same run id is not this run
-    (target / "run.json").write_text(json.dumps({**run, "agent_steps": spec.n_timesteps, "algo": "dqn"}))
-    assert campaign.run_status(spec, runs / spec.run_id, results)[0] == "train"
+    # another algorithm, env, seed or budget under the same run id is not this run
+    for other in ({"algo": "dqn"}, {"env": "battle-14v14"}, {"seed": 5}, {"n_timesteps": 2 * spec.n_timesteps}):
+        (target / "run.json").write_text(json.dumps({**run, "agent_steps": 2 * spec.n_timesteps, **other}))
+        assert campaign.run_status(spec, runs / spec.run_id, results)[0] == "train", other
     (target / "run.json").write_text(json.dumps({**run, "agent_steps": spec.n_timesteps}))
     lines = []
     runner = campaign.Runner(loaded, runs, results, python="/bin/false", only=["coolman"], log=lines.append)
     assert runner.run() == 0
     assert not (runs / spec.run_id / "train.log").exists(), "a committed run was trained again"
-    assert any(f"[{spec.run_id}] done: finished elsewhere" in line for line in lines)
+    assert any(f"[{spec.run_id}] done: finished: its results are in {target}" in line and "is not in" in line
+               for line in lines)
     # its model is not here: the deployment says so instead of waiting for a run that will never finish here
     assert any("[scale t0] cannot run here" in line and spec.run_id in line for line in lines)
+    # a deployment whose CSV is committed with every team size is done
+    (results / "scale_t0.csv").write_text("team_size,mean_reward\n2,0.1\n")
+    lines.clear()
+    assert runner.run() == 0
+    assert any(f"[scale t0] done: {results / 'scale_t0.csv'} is committed" in line for line in lines)
+    # a run whose results are committed and whose final model is here (a crash before done.json): deployable
+    (results / "scale_t0.csv").unlink()
+    folder = runs / spec.run_id / spec.algo / f"{spec.env}_1"
+    folder.mkdir(parents=True)
+    for name in ("args.yml", "config.yml"):
+        (folder / name).write_text("{}\n")
+    (folder / f"{spec.env}.zip").write_bytes(b"model")
+    assert campaign.zoo.is_run_folder(folder)
+    assert "is here" in campaign.run_status(spec, runs / spec.run_id, results)[1]
+    assert runner._scale_ready(loaded.scale[0])
 
 
 def test_plots_are_drawn_from_the_results_folders_of_every_finished_run(tmp_path, monkeypatch):
@@ -236,8 +254,9 @@ def test_plots_are_drawn_from_the_results_folders_of_every_finished_run(tmp_path
     runner = campaign.Runner(loaded, tmp_path / "runs", results, python=sys.executable, log=lines.append)
     runner.plot()
     assert not commands and any("no finished run yet" in line for line in lines)
-    (results / spec.run_id / "run.json").write_text(
-        json.dumps({"run_id": spec.run_id, "algo": spec.algo, "agent_steps": spec.n_timesteps}))
+    (results / spec.run_id / "run.json").write_text(json.dumps(
+        {"run_id": spec.run_id, "algo": spec.algo, "env": spec.env, "seed": spec.seed, "n_timesteps": spec.n_timesteps,
+         "agent_steps": spec.n_timesteps}))
     (results / spec.run_id / "evaluation.csv").write_text("respawn\nTrue\n")
     runner.plot()
     (command,) = commands
@@ -312,8 +331,8 @@ def test_run_then_skip_then_resume_an_interrupted_run(tmp_path):
     run = json.loads((results / "coolman_s0" / "run.json").read_text())
     assert run["agent_steps"] >= 96 and run["train_wall_seconds"] > 0 and run["seed"] == 0
     # where it ran: on a CPU without native bfloat16 precision="auto" trained it in float32
-    assert run["machine"]["auto_precision_cpu"] == ("bf16" if run["machine"]["native_bf16"] else "fp32")
-    assert run["machine"]["cpu"] and run["machine"]["torch"]
+    assert run["finished_on"]["auto_precision_cpu"] == ("bf16" if run["finished_on"]["native_bf16"] else "fp32")
+    assert run["finished_on"]["cpu"] and run["finished_on"]["torch"]
     assert "coolman" in (results / "summary.md").read_text() and (results / "summary.csv").is_file()
     train_log = (run_dir / "train.log").read_text()
 

@@ -143,6 +143,28 @@ def test_target_kl_stops_the_actor_but_the_critic_finishes_its_epochs():
 
 
 # -- precision --------------------------------------------------------------------------------------------------------
+@pytest.mark.parametrize("flags, support", [("fpu avx2 amx_bf16 avx512_bf16", "amx"), ("avx2 avx512_bf16", "avx512_bf16"),
+                                            ("fma avx avx2", "none")])
+def test_cpu_bf16_support_reads_the_cpu_flags(monkeypatch, flags, support):
+    import io
+
+    from sb3_coolman.common import precision
+
+    cpuinfo = f"processor\t: 0\nmodel name\t: Some CPU\nflags\t\t: {flags}\n"
+    monkeypatch.setattr(precision, "open", lambda *args, **kwargs: io.StringIO(cpuinfo), raising=False)
+    for cached in (precision.cpu_bf16_support, precision.cpu_model_name):
+        cached.cache_clear()
+    try:
+        assert precision.cpu_bf16_support() == support
+        assert precision.cpu_has_native_bf16() is (support != "none")
+        summary = precision.machine_summary()
+        assert summary["cpu"] == "Some CPU" and summary["auto_precision_cpu"] == ("fp32" if support == "none" else "bf16")
+    finally:
+        monkeypatch.undo()
+        for cached in (precision.cpu_bf16_support, precision.cpu_model_name):
+            cached.cache_clear()
+
+
 def test_resolve_precision():
     assert resolve_precision("fp32", "cpu") is None
     assert resolve_precision("bf16", "cpu") is th.bfloat16

@@ -27,17 +27,22 @@ PRECISIONS = ("auto", "fp32", "bf16", "fp16")
 
 
 @functools.lru_cache(maxsize=1)
-def cpu_has_native_bf16() -> bool:
+def cpu_bf16_support() -> str:
     """
-    Whether this CPU computes bfloat16 natively (Intel AMX or AVX-512 BF16, read from ``/proc/cpuinfo`` on Linux);
-    ``False`` where that cannot be told.
+    How this CPU computes bfloat16, read from ``/proc/cpuinfo`` on Linux: ``"amx"`` (Intel AMX), ``"avx512_bf16"``
+    (AVX-512 BF16 without AMX) or ``"none"`` (emulated; also where that cannot be told).
     """
     try:
         with open("/proc/cpuinfo") as cpuinfo:
             flags = {flag for line in cpuinfo if line.startswith("flags") for flag in line.split(":", 1)[1].split()}
     except OSError:
-        return False
-    return bool(flags & {"amx_bf16", "avx512_bf16"})
+        return "none"
+    return "amx" if "amx_bf16" in flags else "avx512_bf16" if "avx512_bf16" in flags else "none"
+
+
+def cpu_has_native_bf16() -> bool:
+    """Whether this CPU computes bfloat16 natively (Intel AMX or AVX-512 BF16); ``False`` where that cannot be told."""
+    return cpu_bf16_support() != "none"
 
 
 @functools.lru_cache(maxsize=1)
