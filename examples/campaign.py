@@ -41,6 +41,12 @@ Where things go:
   evaluation rows), the scale CSVs/PNGs and the curve PNGs. ``--git-commit`` commits each run's results folder as
   soon as it is copied (``git commit -- <that folder>``: nothing else staged is swept in).
 
+A new machine (or one whose runs folder is gone) starts from the results: a run whose results folder holds the
+``run.json`` of the same algo, env, seed and budget, fully trained, and its ``evaluation.csv`` is done; the plots are
+drawn from the results folders of every finished run, wherever it trained; a deployment whose CSV is committed with
+every team size is done, and one whose runs finished elsewhere needs their model zips copied into the runs folder.
+To train a finished run again, move its results folder (and its run folder) away.
+
 Running: at most ``--parallel`` (default 2) children at a time, ``examples/train.py --num-threads 1`` each (one torch
 thread per training, measured best when trainings share the machine). A run folder with a model and no ``done.json``
 is continued with ``train.py --resume`` (SIGTERM'd runs save a checkpoint; a ``kill -9`` leaves the latest
