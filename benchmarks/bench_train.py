@@ -28,10 +28,10 @@ against SB3 PPO with the same networks, batch and one thread. Usage::
 
     python benchmarks/bench_train.py                   # writes benchmarks/results/bench_train.{md,json}
     python benchmarks/bench_train.py --opponent random     # the battle alone: bench_train_random_opponent.{md,json}
+    python benchmarks/bench_train.py --repeats 1 --no-write
 
 A CPU with AMX writes the plain names; one with AVX-512 BF16 alone adds ``_avx512_bf16``, one without native
 bfloat16 ``_no_native_bf16`` (e.g. ``bench_train_no_native_bf16.md``), so that each kind of CPU keeps its results.
-    python benchmarks/bench_train.py --repeats 1 --no-write
 """
 
 import argparse
@@ -167,27 +167,21 @@ def run_battle(args: argparse.Namespace, log: Callable[[str], None]) -> Dict[str
     return runs
 
 
-def fast_precision() -> str:
-    """The encoders' precision on the fast path here: ``"bf16"`` where ``precision="auto"`` turns autocast on."""
-    from sb3_coolman.common.precision import resolve_precision
-
-    return "fp32" if resolve_precision("auto", "cpu") is None else "bf16"
-
-
 def encoder_costs(repeats: int = 7) -> Dict[str, float]:
     """
     Wall-clock milliseconds of GridCNN on 1,024 battle observations: forward and forward + backward, fp32 and bf16 on
-    one thread, and the fast path's precision (:func:`fast_precision`) on two threads (how far the encoder itself
+    one thread, and the fast path's precision (``precision.auto_cpu_precision``) on two threads (how far the encoder itself
     scales on this machine's two cores). Where bfloat16 is only emulated (no AMX or AVX-512 BF16) it is timed with
     fewer repeats: it is there to show why ``"auto"`` keeps float32.
     """
     from gymnasium import spaces
 
+    from sb3_coolman.common.precision import auto_cpu_precision
     from sb3_coolman.common.torch_layers import GridCNN
 
     space = spaces.Box(0.0, 2.0, shape=(13, 13, 9))
     observations = th.rand(1024, 13, 13, 9)
-    fast = fast_precision()
+    fast = auto_cpu_precision()
     costs: Dict[str, Any] = {"fast_precision": fast}
     for precision, threads in (("fp32", 1), ("bf16", 1), (fast, 2)):
         th.set_num_threads(threads)

@@ -878,19 +878,20 @@ class Runner:
         """:return: the ``done.json`` of every run a ``scale`` entry deploys."""
         return [self.runs_dir / f"{entry}_s{job.get('seed', 0)}" / DONE for entry in job["runs"]]
 
-    def _source_ready(self, done: Path) -> bool:
-        """A deployed run is ready when it is done here, or its results are committed and its final model is here."""
+    def _source_state(self, done: Path) -> str:
+        """
+        :return: of a run a deployment needs: ``"ready"`` (done here, or its results committed and its final model
+            here), ``"elsewhere"`` (results committed, model not here) or ``"waiting"``.
+        """
+        if done.is_file():
+            return "ready"
         spec = self._spec(done.parent.name)
-        return done.is_file() or (spec is not None and committed_results(spec, self.results_dir) is not None
-                                  and has_final_model(spec, done.parent))
-
-    def _finished_without_model(self, done: Path) -> bool:
-        spec = self._spec(done.parent.name)
-        return (not done.is_file() and spec is not None and committed_results(spec, self.results_dir) is not None
-                and not has_final_model(spec, done.parent))
+        if spec is None or committed_results(spec, self.results_dir) is None:
+            return "waiting"
+        return "ready" if has_final_model(spec, done.parent) else "elsewhere"
 
     def _scale_ready(self, job: dict[str, Any]) -> bool:
-        return all(self._source_ready(path) for path in self._scale_sources(job))
+        return all(self._source_state(path) == "ready" for path in self._scale_sources(job))
 
     def _scale_selected(self, job: dict[str, Any]) -> bool:
         """Whether ``--only`` and ``--seeds`` leave a ``scale`` entry in (one of its runs, its seed)."""
@@ -903,12 +904,14 @@ class Runner:
         for scale in self.campaign.scale:
             if not self._scale_selected(scale):
                 continue
-            waiting = [path.parent.name for path in self._scale_sources(scale) if not self._source_ready(path)]
-            elsewhere = [path.parent.name for path in self._scale_sources(scale) if self._finished_without_model(path)]
+            states = {path.parent.name: self._source_state(path) for path in self._scale_sources(scale)}
+            waiting = [run_id for run_id, state in states.items() if state != "ready"]
+            elsewhere = [run_id for run_id, state in states.items() if state == "elsewhere"]
+            committed = self._scale_committed(scale)
             if self._scale_done(scale):
                 self.log(f"[scale {scale['name']}] done already")
-            elif self._scale_committed(scale):
-                self.log(f"[scale {scale['name']}] done: {self._scale_committed(scale)} is committed")
+            elif committed:
+                self.log(f"[scale {scale['name']}] done: {committed} is committed")
             elif elsewhere:
                 self.log(f"[scale {scale['name']}] cannot run here: {elsewhere} finished, but their final models are not "
                          f"in {self.runs_dir} (trained on another machine); copy their model zips there to deploy them")

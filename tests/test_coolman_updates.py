@@ -152,8 +152,7 @@ def test_cpu_bf16_support_reads_the_cpu_flags(monkeypatch, flags, support):
 
     cpuinfo = f"processor\t: 0\nmodel name\t: Some CPU\nflags\t\t: {flags}\n"
     monkeypatch.setattr(precision, "open", lambda *args, **kwargs: io.StringIO(cpuinfo), raising=False)
-    for cached in (precision.cpu_bf16_support, precision.cpu_model_name):
-        cached.cache_clear()
+    precision._cpuinfo_lines.cache_clear()
     try:
         assert precision.cpu_bf16_support() == support
         assert precision.cpu_has_native_bf16() is (support != "none")
@@ -161,8 +160,7 @@ def test_cpu_bf16_support_reads_the_cpu_flags(monkeypatch, flags, support):
         assert summary["cpu"] == "Some CPU" and summary["auto_precision_cpu"] == ("fp32" if support == "none" else "bf16")
     finally:
         monkeypatch.undo()
-        for cached in (precision.cpu_bf16_support, precision.cpu_model_name):
-            cached.cache_clear()
+        precision._cpuinfo_lines.cache_clear()
 
 
 def test_resolve_precision():

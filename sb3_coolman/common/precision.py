@@ -27,16 +27,21 @@ PRECISIONS = ("auto", "fp32", "bf16", "fp16")
 
 
 @functools.lru_cache(maxsize=1)
+def _cpuinfo_lines() -> tuple[str, ...]:
+    """The lines of ``/proc/cpuinfo`` (Linux), none where it cannot be read."""
+    try:
+        with open("/proc/cpuinfo") as cpuinfo:
+            return tuple(cpuinfo)
+    except OSError:
+        return ()
+
+
 def cpu_bf16_support() -> str:
     """
     How this CPU computes bfloat16, read from ``/proc/cpuinfo`` on Linux: ``"amx"`` (Intel AMX), ``"avx512_bf16"``
     (AVX-512 BF16 without AMX) or ``"none"`` (emulated; also where that cannot be told).
     """
-    try:
-        with open("/proc/cpuinfo") as cpuinfo:
-            flags = {flag for line in cpuinfo if line.startswith("flags") for flag in line.split(":", 1)[1].split()}
-    except OSError:
-        return "none"
+    flags = {flag for line in _cpuinfo_lines() if line.startswith("flags") for flag in line.split(":", 1)[1].split()}
     return "amx" if "amx_bf16" in flags else "avx512_bf16" if "avx512_bf16" in flags else "none"
 
 
@@ -45,14 +50,14 @@ def cpu_has_native_bf16() -> bool:
     return cpu_bf16_support() != "none"
 
 
-@functools.lru_cache(maxsize=1)
 def cpu_model_name() -> str:
     """The CPU's model name from ``/proc/cpuinfo`` on Linux (``"unknown"`` where it cannot be read)."""
-    try:
-        with open("/proc/cpuinfo") as cpuinfo:
-            return next((line.split(":", 1)[1].strip() for line in cpuinfo if line.startswith("model name")), "unknown")
-    except OSError:
-        return "unknown"
+    return next((line.split(":", 1)[1].strip() for line in _cpuinfo_lines() if line.startswith("model name")), "unknown")
+
+
+def auto_cpu_precision() -> str:
+    """What ``precision="auto"`` trains the encoders in on this CPU: ``"bf16"`` or ``"fp32"``."""
+    return "fp32" if resolve_precision("auto", "cpu") is None else "bf16"
 
 
 def machine_summary() -> dict[str, Any]:
@@ -61,7 +66,7 @@ def machine_summary() -> dict[str, Any]:
     what ``precision="auto"`` does on it), the cores and the torch build.
     """
     return dict(cpu=cpu_model_name(), cpu_count=os.cpu_count(), native_bf16=cpu_has_native_bf16(),
-                auto_precision_cpu="bf16" if cpu_has_native_bf16() else "fp32", torch=th.__version__,
+                auto_precision_cpu=auto_cpu_precision(), torch=th.__version__,
                 cuda=th.cuda.get_device_name(0) if th.cuda.is_available() else None)
 
 
