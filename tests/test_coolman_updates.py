@@ -1,6 +1,8 @@
 """CoolmanPPO's update rules: the online-critic value clip, K on both critics, per-network clipping, the actor-only KL
 stop, and mixed precision (values and log-probabilities against float32, save/load across precisions)."""
 
+import copy
+
 import numpy as np
 import pytest
 import torch as th
@@ -108,6 +110,31 @@ def test_actor_and_critic_gradients_are_clipped_separately():
     # one global clip would have shrunk the actor's gradient to almost nothing
     assert actor_norm == pytest.approx(actor_norm_before, rel=1e-6)
     assert critic_norm == pytest.approx(0.5, rel=1e-4)
+
+
+def test_parameter_groups_are_the_optimizer_s_and_follow_copies():
+    model = CoolmanPPO("MlpPolicy", toy_env(), **TOY)
+    policy = model.policy
+    optimized = [param for group in policy.optimizer.param_groups for param in group["params"]]
+    actor, critic = policy.actor_parameters(), policy.critic_parameters()
+    # the optimizer trains exactly the actor and the critic, each parameter once; the target critic is not trained
+    assert sorted(map(id, actor + critic)) == sorted(map(id, optimized))
+    target_ids = {id(param) for param in policy.target_critic.parameters()}
+    assert target_ids and not target_ids & set(map(id, optimized))
+    # the cached lists stay the module's own parameters after a state_dict load and in a deep copy
+    policy.load_state_dict(copy.deepcopy(policy.state_dict()))
+    assert [id(p) for p in policy.critic_parameters()] == [id(p) for p in policy.critic.parameters()]
+    duplicate = copy.deepcopy(policy)
+    assert [id(p) for p in duplicate.critic_parameters()] == [id(p) for p in duplicate.critic.parameters()]
+    assert not set(map(id, duplicate.actor_parameters())) & set(map(id, actor))
+    # the target update of the copy moves the copy's target towards the copy's critic, not the original's
+    with th.no_grad():
+        for param in duplicate.critic.parameters():
+            param.add_(1.0)
+    before = [param.clone() for param in policy.target_critic.parameters()]
+    duplicate.update_target_critic(1.0)
+    assert all(th.equal(a, b) for a, b in zip(duplicate.target_critic.parameters(), duplicate.critic.parameters()))
+    assert all(th.equal(a, b) for a, b in zip(policy.target_critic.parameters(), before))
 
 
 # -- target_kl ------------------------------------------------------------------------------------------------------

@@ -272,11 +272,11 @@ class TestApi:
 
     def test_folding_w_q_into_w_p_is_exact(self):
         critic = make_critic()
-        pooled = th.randn(3, 12, FEATURES, dtype=th.float64)  # (M, rows, F)
+        pooled = th.randn(12, 3, FEATURES, dtype=th.float64)  # (rows, M, F)
         folded = critic._hidden_pre_activation(pooled, fold_messages=True)
         assert th.allclose(folded, critic._hidden_pre_activation(pooled, fold_messages=False), atol=1e-12)
         # the paper's form: W_p applied to the channels' messages concatenated (eq. 16)
-        concatenated = th.cat([pooled[m] @ critic.message_weight[m] for m in range(3)], dim=-1)
+        concatenated = th.cat([pooled[:, m] @ critic.message_weight[m] for m in range(3)], dim=-1)
         assert th.allclose(folded, critic.aggregate(concatenated), atol=1e-12)
 
     def test_deepcopy_and_state_dict(self):

@@ -301,7 +301,7 @@ class HeatDiffusedCritic(nn.Module):
 
         Shapes:
             - embeddings: (B, N, F); queries, keys: (M, B * N, da) from :meth:`_project`; mask: (B, N)
-            - output: (M, B * N, F), the heat-weighted sums of embeddings sum_j H^m_ij e_j
+            - output: (B * N, M, F), the heat-weighted sums of embeddings sum_j H^m_ij e_j, agent-major
         """
         batch_size, n_agents, n_features = embeddings.shape
         # (M, B * N, da) -> (M, B, N, da) -> (B, M, N, da): channels become a batch axis of the (N, N) graphs
@@ -321,9 +321,13 @@ class HeatDiffusedCritic(nn.Module):
         # no mask needed: the masked softmax already gave dead agents zero rows and columns (no edges)
         kernel = _heat_kernel_unchecked(attention, time, None)
         kernel = _top_k_unchecked(kernel, self.k_neighbors, channel_mask)
-        # sum_j H^m_ij e_j: (B, M, N, N) @ (B, 1, N, F) -> (B, M, N, F) -> (M, B, N, F) -> (M, B * N, F)
-        pooled = (kernel @ embeddings[:, None]).transpose(0, 1)
-        return pooled.reshape(self.n_channels, batch_size * n_agents, n_features)
+        # sum_j H^m_ij e_j as one matmul per group with the channels' rows stacked agent-major, so that the result is
+        # already (B * N, M, F): (B, M, N, N) -> (B, N, M, N), a copy of the small kernel -> (B, N * M, N);
+        # (B, N * M, N) @ (B, N, F) -> (B, N * M, F) -> (B * N, M, F). A (B, M, N, N) @ (B, 1, N, F) broadcast
+        # instead runs B * M tiny matmuls and needs a transposed copy of its (large) output
+        stacked_kernel = kernel.transpose(1, 2).reshape(batch_size, n_agents * self.n_channels, n_agents)
+        pooled = stacked_kernel @ embeddings
+        return pooled.view(batch_size * n_agents, self.n_channels, n_features)
 
     def _aggregate_scalable(
         self, embeddings: th.Tensor, queries: th.Tensor, keys: th.Tensor, mask: th.Tensor, positions: th.Tensor
@@ -339,7 +343,8 @@ class HeatDiffusedCritic(nn.Module):
         Shapes:
             - embeddings: (B, N, F); queries, keys: (M, B * N, da) from :meth:`_project`; mask: (B, N);
               positions: (B, N, 2)
-            - output: (M, B * N, F), the heat-weighted sums of embeddings sum_s H^m_is e_s over the ego-subgraph
+            - output: (B * N, M, F), the heat-weighted sums of embeddings sum_s H^m_is e_s over the ego-subgraph,
+              agent-major
         """
         batch_size, n_agents, n_features = embeddings.shape
         n_channels = self.n_channels
@@ -391,17 +396,19 @@ class HeatDiffusedCritic(nn.Module):
         else:
             kept_weights = candidate_rows * candidate_live.to(rows.dtype)  # (C, M, B * N)
             kept_rows = node_rows[1:]
-        # one bag per channel and agent: the ego and its kept neighbours, (1 + K, M, B * N) -> (M * B * N, 1 + K)
-        bag_rows = th.cat([node_rows[:1], kept_rows]).flatten(1).T
+        # one bag per agent and channel, agent-major: the ego and its kept neighbours,
+        # (1 + K, M, B * N) -> (B * N, M, 1 + K), a copy of the small index and weight tensors -> (B * N * M, 1 + K)
+        bag_size = 1 + kept_rows.shape[0]
+        bag_rows = th.cat([node_rows[:1], kept_rows]).permute(2, 1, 0).reshape(n_groups * n_channels, bag_size)
         ego_weight = rows[:1] * channel_live[:1].to(rows.dtype)
-        bag_weights = th.cat([ego_weight, kept_weights]).flatten(1).T
+        bag_weights = th.cat([ego_weight, kept_weights]).permute(2, 1, 0).reshape(n_groups * n_channels, bag_size)
         # sum_s H^m_is e_s over each bag, fused (a gather, a multiply and a sum were twice as slow):
-        # (M * B * N, 1 + K) bags of rows of (B * N, F) -> (M * B * N, F)
+        # (B * N * M, 1 + K) bags of rows of (B * N, F) -> (B * N * M, F)
         pooled = nn.functional.embedding_bag(
             bag_rows, embeddings.reshape(n_groups, n_features), per_sample_weights=bag_weights, mode="sum"
         )
-        # (M * B * N, F) -> (M, B * N, F)
-        return pooled.view(n_channels, n_groups, n_features)
+        # (B * N * M, F) -> (B * N, M, F)
+        return pooled.view(n_groups, n_channels, n_features)
 
     def _hidden_pre_activation(self, pooled: th.Tensor, fold_messages: Optional[bool] = None) -> th.Tensor:
         """
@@ -409,31 +416,34 @@ class HeatDiffusedCritic(nn.Module):
 
         ``sum_j H_ij (e_j W_q)`` is computed as ``(sum_j H_ij e_j) W_q`` (so the heat weighting works on the raw
         embeddings, F numbers per agent whatever M is), and when it is cheaper for the number of rows, ``W_q`` and
-        ``W_p`` are folded into one matrix first (both linear, so the result is the same up to rounding).
-        ``W_p [g^1 ... g^M]`` is ``sum_m W_p^m g^m`` with ``W_p^m`` the columns of W_p that multiply channel m.
+        ``W_p`` are folded into one (M F, H) matrix first (both linear, so the result is the same up to rounding):
+        then the rows' channels side by side, (R, M F), take a single matmul, where a product per channel summed
+        over channels ran three times slower (forward + backward at 512 rows of F = 128).
 
         Shapes:
-            - pooled: (M, R, F), R rows (agents of all groups)
+            - pooled: (R, M, F), R rows (agents of all groups), agent-major as the aggregation paths return it
             - output: (R, hidden_dim)
 
         :param pooled: the heat-weighted sums of embeddings of every channel.
         :param fold_messages: fold W_q into W_p (True), apply them one after the other (False), or choose by cost.
         """
-        n_rows = pooled.shape[1]
+        n_rows = pooled.shape[0]
         channels, features, messages, hidden = self.n_channels, self.features_dim, self.message_dim, self.hidden_dim
         if fold_messages is None:
             # multiply-adds of each order: fold once (M F dq H) then rows x (M F H); or rows x (M F dq + M dq H)
             fold_messages = channels * features * messages * hidden + n_rows * channels * features * hidden < (
                 n_rows * channels * messages * (features + hidden)
             )
-        # W_p is (H, M dq) -> (H, M, dq) -> (M, dq, H): the block of each channel
-        aggregate_blocks = self.aggregate.weight.view(hidden, channels, messages).permute(1, 2, 0)
         if fold_messages:
-            # (M, F, dq) @ (M, dq, H) -> (M, F, H); (M, R, F) @ (M, F, H) -> (M, R, H), summed over channels
-            return (pooled @ (self.message_weight @ aggregate_blocks)).sum(0) + self.aggregate.bias
-        # g^m = pooled^m W_q^m: (M, R, F) @ (M, F, dq) -> (M, R, dq); then (M, R, dq) @ (M, dq, H) -> (M, R, H)
-        messages_per_channel = pooled @ self.message_weight
-        return (messages_per_channel @ aggregate_blocks).sum(0) + self.aggregate.bias
+            # W_p is (H, M dq) -> (H, M, dq) -> (M, dq, H): the block of each channel;
+            # (M, F, dq) @ (M, dq, H) -> (M, F, H) -> (M F, H), channel-major as the rows' (R, M, F) -> (R, M F)
+            aggregate_blocks = self.aggregate.weight.view(hidden, channels, messages).permute(1, 2, 0)
+            folded = (self.message_weight @ aggregate_blocks).view(channels * features, hidden)
+            return th.addmm(self.aggregate.bias, pooled.reshape(n_rows, channels * features), folded)
+        # g^m = pooled^m W_q^m: (R, M, F) -> (M, R, F) @ (M, F, dq) -> (M, R, dq) -> (R, M, dq) -> (R, M dq), the
+        # channels' messages concatenated as W_p expects them (eq. 16)
+        messages_per_channel = (pooled.transpose(0, 1) @ self.message_weight).transpose(0, 1)
+        return self.aggregate(messages_per_channel.reshape(n_rows, channels * messages))
 
     def _record_entropy(self, attention: th.Tensor, allowed: th.Tensor, dim: int = -1) -> None:
         """

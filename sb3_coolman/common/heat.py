@@ -166,11 +166,32 @@ def heat_kernel(adjacency: th.Tensor, t: TimeLike, mask: Optional[th.Tensor] = N
     return th.linalg.matrix_exp(-time * laplacian)
 
 
+def _series_block_size(n_terms: int) -> int:
+    """
+    Block size s of the Paterson-Stockmeyer evaluation of a polynomial with ``n_terms`` terms that needs the fewest
+    matrix products: the powers S^2 .. S^s (s - 1 products, S^s only when there is more than one block), then one
+    product per further block of Horner's rule in S^s.
+    """
+
+    def n_products(block: int) -> int:
+        n_blocks = -(-n_terms // block)
+        powers = max(block - 2, 0) + (1 if n_blocks > 1 else 0)
+        return powers + n_blocks - 1
+
+    return min(range(1, n_terms + 1), key=lambda block: (n_products(block), block))
+
+
 def _heat_kernel_unchecked(
     adjacency: th.Tensor, time: th.Tensor, mask: Optional[th.Tensor], tolerance: Optional[float] = None
 ) -> th.Tensor:
     """
     :func:`heat_kernel` by the series, without input checks, for the critic.
+
+    The polynomial ``sum_{k<K} c_k S'^k`` is evaluated by Paterson-Stockmeyer: blocks of s terms in the powers
+    ``S'^0 .. S'^(s-1)`` (element-wise, no products), combined by Horner's rule in ``S'^s``. About ``2 sqrt(K)``
+    matrix products instead of ``K - 2`` (5 instead of 9 at t = 1 in float32), which for the critic's many tiny
+    (N, N) matrices is most of the kernel's cost, forward and backward. Every coefficient and power is
+    non-negative, so the reordered sum has no cancellation either.
 
     Shapes:
         - adjacency: (..., N, N); time: broadcastable to (..., 1, 1); mask: (..., N) or None
@@ -183,18 +204,32 @@ def _heat_kernel_unchecked(
     # isolated/masked nodes: L row = 0 <=> S' row = e_i, so e^-t expm(t S') keeps their heat (in place: the
     # product that made `normalized` saved its inputs, not its output)
     normalized.diagonal(dim1=-2, dim2=-1).add_((~connected).to(adjacency.dtype))
-    # order 0: e^-t I; the terms t^k/k! S'^k are all non-negative (no cancellation). The coefficients
-    # e^-t t^k / k! are tiny tensors, computed in float64 so that e^-t cannot underflow (float32 would at t = 88)
+    # the coefficients e^-t t^k / k!, all non-negative (no cancellation), computed in float64 so that e^-t cannot
+    # underflow (float32 would at t = 88), then cast at once: (K, *time.shape)
     time = time.to(th.float64)
-    coefficient = th.exp(-time)
-    identity = th.eye(adjacency.shape[-1], dtype=adjacency.dtype, device=adjacency.device)
-    kernel = coefficient.to(adjacency.dtype) * identity
-    power = normalized
+    coefficients = [th.exp(-time)]
     for order in range(1, n_terms):
-        if order > 1:
-            power = power @ normalized
-        coefficient = coefficient * time / order
-        kernel = th.addcmul(kernel, coefficient.to(adjacency.dtype), power)
+        coefficients.append(coefficients[-1] * time / order)
+    coefficients = th.stack(coefficients).to(adjacency.dtype)
+    identity = th.eye(adjacency.shape[-1], dtype=adjacency.dtype, device=adjacency.device)
+    block_size = _series_block_size(n_terms)
+    # S'^1 .. S'^(s-1) for the blocks, S'^s for Horner's rule (only with more than one block)
+    powers = [normalized]
+    for _ in range(2, block_size + (1 if n_terms > block_size else 0)):
+        powers.append(powers[-1] @ normalized)
+
+    def block(start: int) -> th.Tensor:
+        # sum_{i < s} c_(start + i) S'^i
+        total = coefficients[start] * identity
+        for offset in range(1, min(block_size, n_terms - start)):
+            total = th.addcmul(total, coefficients[start + offset], powers[offset - 1])
+        return total
+
+    starts = range(0, n_terms, block_size)
+    kernel = block(starts[-1])
+    for start in reversed(starts[:-1]):
+        # B_j + S'^s (B_(j+1) + S'^s (...)): polynomials in S' commute
+        kernel = block(start) + powers[block_size - 1] @ kernel
     if kernel.shape != adjacency.shape:  # t = 0: only the identity term, not yet broadcast
         kernel = kernel.expand(adjacency.shape).contiguous()
     return kernel

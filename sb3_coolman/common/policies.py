@@ -5,7 +5,7 @@ target critic.
 """
 
 import copy
-from typing import Any, Optional, Sequence, Union
+from typing import Any, NamedTuple, Optional, Sequence, Union
 
 import numpy as np
 import torch as th
@@ -41,6 +41,14 @@ def observation_alive_mask(observations: th.Tensor) -> th.Tensor:
     """
     # (n_rows, *obs_shape) -> (n_rows, prod(obs_shape)): one row per agent
     return observations.reshape(observations.shape[0], -1).ne(0).any(dim=1)
+
+
+class _ParameterGroups(NamedTuple):
+    """The parameters of a :class:`CoolmanActorCriticPolicy`'s three networks (the target critic's are not trained)."""
+
+    actor: list[nn.Parameter]
+    critic: list[nn.Parameter]
+    target: list[nn.Parameter]
 
 
 class GroupCritic(nn.Module):
@@ -383,14 +391,31 @@ class CoolmanActorCriticPolicy(ActorCriticPolicy):
         self.target_critic.heat_critic.k_neighbors = value
         self.heat_critic_kwargs["k_neighbors"] = self.critic.heat_critic.k_neighbors
 
+    def _parameter_groups(self) -> "_ParameterGroups":
+        """
+        The actor's, the critic's and the target critic's parameters, listed once and kept: every gradient step
+        clips two of them and updates the third, and walking the module tree each time cost about 5% of a
+        small-MLP training step. Modules keep their parameter objects through ``load_state_dict`` and ``.to()``
+        (as the optimizer, built once, relies on too), so the lists stay valid.
+        """
+        groups = self.__dict__.get("_cached_parameter_groups")
+        if groups is None:
+            critic = list(self.critic.parameters())
+            target = list(self.target_critic.parameters())
+            critic_ids = {id(param) for param in critic} | {id(param) for param in target}
+            actor = [param for param in self.parameters() if id(param) not in critic_ids]
+            groups = _ParameterGroups(actor, critic, target)
+            # a plain attribute, not a submodule or buffer: nothing of it is saved
+            self.__dict__["_cached_parameter_groups"] = groups
+        return groups
+
     def actor_parameters(self) -> list[nn.Parameter]:
         """The trained parameters outside the critic (the actor's encoder, layers and head, ``log_std``)."""
-        critic_ids = {id(param) for param in self.critic.parameters()} | {id(p) for p in self.target_critic.parameters()}
-        return [param for param in self.parameters() if id(param) not in critic_ids]
+        return list(self._parameter_groups().actor)
 
     def critic_parameters(self) -> list[nn.Parameter]:
         """The critic's trained parameters (its encoder, unless shared with the actor, and the heat critic)."""
-        return list(self.critic.parameters())
+        return list(self._parameter_groups().critic)
 
     def clip_gradients(self, max_norm: float) -> None:
         """
@@ -403,8 +428,9 @@ class CoolmanActorCriticPolicy(ActorCriticPolicy):
         if self.share_features_extractor:
             th.nn.utils.clip_grad_norm_(self.parameters(), max_norm)
             return
-        th.nn.utils.clip_grad_norm_(self.actor_parameters(), max_norm)
-        th.nn.utils.clip_grad_norm_(self.critic_parameters(), max_norm)
+        groups = self._parameter_groups()
+        th.nn.utils.clip_grad_norm_(groups.actor, max_norm)
+        th.nn.utils.clip_grad_norm_(groups.critic, max_norm)
 
     def set_training_mode(self, mode: bool) -> None:
         """
@@ -572,7 +598,8 @@ class CoolmanActorCriticPolicy(ActorCriticPolicy):
         """
         # one multi-tensor lerp (phi + tau (theta - phi)) instead of SB3's loop of two ops per tensor
         with th.no_grad():
-            th._foreach_lerp_(list(self.target_critic.parameters()), list(self.critic.parameters()), tau)
+            groups = self._parameter_groups()
+            th._foreach_lerp_(groups.target, groups.critic, tau)
             target_buffers = list(self.target_critic.buffers())
             if target_buffers:
                 th._foreach_copy_(target_buffers, list(self.critic.buffers()))
