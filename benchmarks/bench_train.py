@@ -224,16 +224,16 @@ def run_mpe(args: argparse.Namespace, log: Callable[[str], None]) -> Dict[str, L
     hyper = dict(n_steps=128, batch_size=384, n_epochs=4, device="cpu")
     runs: Dict[str, List[Dict[str, float]]] = {"CoolmanPPO": [], "PPO": []}
     order = list(runs)
-    for repeat in range(args.repeats):
+    for repeat in range(args.mpe_repeats):
         for name in order[repeat % 2 :] + order[: repeat % 2]:
             env = mpe_env()
             if name == "CoolmanPPO":
                 model = CoolmanPPO("MlpPolicy", env, n_agents=3, **hyper)
             else:
                 model = PPO("MlpPolicy", env, **hyper)
-            result = timed_learn(model, 128 * env.num_envs, 4 * 128 * env.num_envs)
+            result = timed_learn(model, 128 * env.num_envs, args.mpe_rollouts * 128 * env.num_envs)
             runs[name].append(result)
-            log(f"round {repeat + 1}/{args.repeats} simple_spread {name}: {result['agent_steps_per_s']:.0f} agent-steps/s")
+            log(f"round {repeat + 1}/{args.mpe_repeats} simple_spread {name}: {result['agent_steps_per_s']:.0f} agent-steps/s")
     return runs
 
 
@@ -273,6 +273,8 @@ def summarise(battle: Dict[str, Any], mpe: Dict[str, Any], costs: Dict[str, floa
         mpe_median=({name: statistics.median(r["agent_steps_per_s"] for r in runs) for name, runs in mpe.items()}
                     if mpe else {}),
         mpe_coolman_over_ppo=median_ratio(mpe["CoolmanPPO"], mpe["PPO"]) if mpe else None,
+        mpe_round_ratios=([a["agent_steps_per_s"] / b["agent_steps_per_s"] for a, b in zip(mpe["CoolmanPPO"], mpe["PPO"])]
+                          if mpe else []),
     )
 
 
@@ -380,12 +382,18 @@ def markdown(results: Dict[str, Any]) -> str:
     if summary["mpe_coolman_over_ppo"] is not None:
         mpe = summary["mpe_median"]
         value = summary["mpe_coolman_over_ppo"]
+        settings = results["settings"]
+        # results written before the simple_spread rows had their own settings timed 4 rollouts, as many rounds
+        mpe_rollouts, mpe_repeats = settings.get("mpe_rollouts", 4), settings.get("mpe_repeats", settings["repeats"])
+        round_ratios = summary.get("mpe_round_ratios") or []
+        spread = f" (per round {min(round_ratios):.2f} to {max(round_ratios):.2f})" if round_ratios else ""
         lines += [
             "## A small MLP env: MPE simple_spread (N = 3)",
             "",
-            "8 copies (24 slots), n_steps 128, batch 384, 4 epochs, MLP (64, 64) actor and critic, one thread, 4 timed "
-            f"rollouts after one warm-up: CoolmanPPO {mpe['CoolmanPPO']:,.0f} agent-steps/s, SB3 PPO {mpe['PPO']:,.0f}; "
-            f"ratio **{value:.2f}** (goal >= 0.8: {'met' if value >= 0.8 else 'not met'}).",
+            f"8 copies (24 slots), n_steps 128, batch 384, 4 epochs, MLP (64, 64) actor and critic, one thread, "
+            f"{mpe_repeats} interleaved rounds of {mpe_rollouts} timed rollouts after one warm-up: CoolmanPPO "
+            f"{mpe['CoolmanPPO']:,.0f} agent-steps/s, SB3 PPO {mpe['PPO']:,.0f}; ratio **{value:.2f}**{spread} "
+            f"(goal >= 0.8: {'met' if value >= 0.8 else 'not met'}).",
             "",
         ]
     lines += [
@@ -420,6 +428,10 @@ def main(argv: List[str] = None) -> Dict[str, Any]:
     parser.add_argument("--repeats", type=int, default=3, help="timed runs per cell (median reported)")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--no-mpe", action="store_true", help="skip the simple_spread rows")
+    # a simple_spread rollout takes about a second: with 4 timed, the per-round CoolmanPPO/PPO ratios of two runs on
+    # this shared machine ranged from 0.68 to 0.99, so these rows time longer runs and more rounds than the battle's
+    parser.add_argument("--mpe-rollouts", type=int, default=16, help="timed simple_spread rollouts per run")
+    parser.add_argument("--mpe-repeats", type=int, default=5, help="simple_spread runs per learner (median reported)")
     parser.add_argument("--no-write", action="store_true", help="print only, do not write benchmarks/results")
     parser.add_argument("--opponent", default=OPPONENT, choices=["dqn", "random", "scripted"],
                         help="the battle's opponent team (default: the frozen DQN team the reproduction trains against)")
@@ -441,7 +453,8 @@ def main(argv: List[str] = None) -> Dict[str, Any]:
         machine=dict(platform=platform.platform(), cpu_count=os.cpu_count(), cpu_model=cpu_model_name(), cpu_flags=cpu_flags(),
                      python=platform.python_version(), torch=th.__version__,
                      stable_baselines3=stable_baselines3.__version__, load_start=list(load_start), load_end=list(load_end)),
-        settings=dict(rollouts=args.rollouts, repeats=args.repeats, seed=args.seed, opponent=args.opponent),
+        settings=dict(rollouts=args.rollouts, repeats=args.repeats, seed=args.seed, opponent=args.opponent,
+                      mpe_rollouts=args.mpe_rollouts, mpe_repeats=args.mpe_repeats),
         runs=dict(battle=battle, mpe=mpe),
         summary=summarise(battle, mpe, costs),
     )

@@ -5,6 +5,7 @@ import math
 
 import numpy as np
 import pytest
+import scipy.linalg
 import torch as th
 from torch.func import functional_call
 
@@ -58,6 +59,41 @@ def two_clusters(n_agents: int = 6) -> th.Tensor:
     return (offsets + jitter)[None]
 
 
+def reference_values(critic: HeatDiffusedCritic, embeddings: th.Tensor, mask: th.Tensor) -> np.ndarray:
+    """Eqs. 8-9, 6, 11, 23, 14-18 written out agent by agent and channel by channel in numpy (float64, scipy's expm)."""
+    weights = {name: param.detach().numpy() for name, param in critic.named_parameters()}
+    times = critic.diffusion_times.numpy()
+    e, live = embeddings.numpy(), mask.numpy()
+    n_groups, n_agents, _ = e.shape
+    values = np.zeros((n_groups, n_agents))
+    for b in range(n_groups):
+        messages = []
+        for m in range(critic.n_channels):
+            logits = (e[b] @ weights["query_weight"][m]) @ (e[b] @ weights["key_weight"][m]).T
+            logits = logits / critic.attention_temperature
+            attention = np.zeros((n_agents, n_agents))
+            for i in range(n_agents):
+                candidates = [j for j in range(n_agents) if j != i and live[b, i] and live[b, j]]
+                if candidates:
+                    exp = np.exp(logits[i, candidates] - logits[i, candidates].max())
+                    attention[i, candidates] = exp / exp.sum()
+            symmetric = 0.5 * (attention + attention.T) * np.outer(live[b], live[b])
+            degree = symmetric.sum(axis=1)
+            inv_sqrt = np.where(degree > 0, 1.0 / np.sqrt(np.where(degree > 0, degree, 1.0)), 0.0)
+            laplacian = np.diag((degree > 0).astype(float)) - inv_sqrt[:, None] * symmetric * inv_sqrt[None, :]
+            kernel = scipy.linalg.expm(-times[m] * laplacian)
+            kept = np.zeros_like(kernel)
+            for i in np.flatnonzero(live[b]):
+                neighbours = [j for j in range(n_agents) if j != i and live[b, j]]
+                top = sorted(neighbours, key=lambda j: -kernel[i, j])[: critic.k_neighbors]
+                kept[i, [i, *top]] = kernel[i, [i, *top]]
+            messages.append(kept @ (e[b] @ weights["message_weight"][m]))  # g^m, (N, dq)
+        hidden = np.maximum(np.concatenate(messages, axis=1) @ weights["aggregate.weight"].T + weights["aggregate.bias"], 0)
+        value = np.concatenate([e[b], hidden], axis=1) @ weights["value_head.weight"].T + weights["value_head.bias"]
+        values[b] = np.where(live[b], value[:, 0], 0.0)
+    return values
+
+
 class TestForward:
     def test_shapes_and_dead_values(self):
         critic = make_critic()
@@ -67,6 +103,16 @@ class TestForward:
         assert values.shape == (4, 7) and values.dtype == th.float64
         assert th.all(values[~mask] == 0) and th.isfinite(values).all()
         assert th.all(values[mask] != 0)
+
+    @pytest.mark.parametrize("max_dense_agents", [32, 0])
+    def test_matches_the_equations_written_out(self, max_dense_agents):
+        # both paths (the scalable one with every teammate a candidate) against a plain per-agent, per-channel loop
+        critic = make_critic(k_neighbors=2, diffusion_time=(0.5, 1.0, 2.5), max_dense_agents=max_dense_agents,
+                             n_candidates=5)
+        embeddings, positions = make_inputs(3, 6)
+        mask = th.rand(3, 6, generator=th.Generator().manual_seed(5)) > 0.3
+        values = critic(embeddings, mask, positions)
+        np.testing.assert_allclose(values.detach().numpy(), reference_values(critic, embeddings, mask), atol=1e-12)
 
     def test_dead_agents_neither_send_nor_receive(self):
         critic = make_critic(k_neighbors=3)

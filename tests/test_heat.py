@@ -8,6 +8,7 @@ import pytest
 import scipy.linalg
 import torch as th
 
+from sb3_coolman.common import heat as heat_module
 from sb3_coolman.common.heat import (
     ego_heat_rows,
     heat_kernel,
@@ -96,6 +97,26 @@ class TestHeatKernel:
         assert th.allclose(float_series.double(), expected, atol=2e-6)
         times = th.tensor([0.3, 2.0], dtype=th.float64)  # per channel of a (B, M, N, N) adjacency
         assert th.allclose(heat_kernel(adjacency, times, method="series"), heat_kernel(adjacency, times), atol=1e-13)
+
+    @pytest.mark.parametrize("n_terms", [*range(1, 22), 36, 60])
+    def test_series_evaluation_sums_every_term_once(self, n_terms, monkeypatch):
+        # Paterson-Stockmeyer reorders the sum: with the number of terms forced, it equals the polynomial summed
+        # term by term, for every block layout (one block, a shorter last block, many blocks)
+        adjacency = random_adjacency(3, 2, 5, 5, seed=23)
+        mask = th.rand(3, 2, 5, generator=th.Generator().manual_seed(24)) > 0.25
+        times = th.tensor([0.7, 3.0], dtype=th.float64)[:, None, None]  # per channel
+        monkeypatch.setattr(heat_module, "heat_series_terms", lambda t_max, tolerance: n_terms)
+        kernel = heat_module._heat_kernel_unchecked(adjacency, times, mask)
+        expected = np.zeros(kernel.shape)
+        for b in range(3):
+            for m in range(2):
+                live = mask[b, m].numpy()
+                shifted = np.eye(5) - reference_laplacian(adjacency[b, m].numpy(), live)  # S' = I - L
+                t = float(times[m])
+                expected[b, m] = sum(
+                    math.exp(-t) * t**k / math.factorial(k) * np.linalg.matrix_power(shifted, k) for k in range(n_terms)
+                )
+        np.testing.assert_allclose(kernel.numpy(), expected, rtol=1e-12, atol=1e-14)
 
     def test_float32_precision(self):
         adjacency = random_adjacency(3, 8, 8, seed=4)

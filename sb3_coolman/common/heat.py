@@ -189,7 +189,7 @@ def _heat_kernel_unchecked(
 
     The polynomial ``sum_{k<K} c_k S'^k`` is evaluated by Paterson-Stockmeyer: blocks of s terms in the powers
     ``S'^0 .. S'^(s-1)`` (element-wise, no products), combined by Horner's rule in ``S'^s``. About ``2 sqrt(K)``
-    matrix products instead of ``K - 2`` (5 instead of 9 at t = 1 in float32), which for the critic's many tiny
+    matrix products instead of ``K - 2`` (5 instead of 8 at t = 1 in float32, K = 10), which for the critic's many tiny
     (N, N) matrices is most of the kernel's cost, forward and backward. Every coefficient and power is
     non-negative, so the reordered sum has no cancellation either.
 
@@ -207,10 +207,11 @@ def _heat_kernel_unchecked(
     # the coefficients e^-t t^k / k!, all non-negative (no cancellation), computed in float64 so that e^-t cannot
     # underflow (float32 would at t = 88), then cast at once: (K, *time.shape)
     time = time.to(th.float64)
-    coefficients = [th.exp(-time)]
-    for order in range(1, n_terms):
-        coefficients.append(coefficients[-1] * time / order)
-    coefficients = th.stack(coefficients).to(adjacency.dtype)
+    # c_k = e^-t prod_{j <= k} t / j as one cumulative product (a loop of tiny ops, forward and backward, cost as much
+    # as the series itself on the critic's 3 x 3 graphs): (K, 1, ..., 1) orders against (1, *time.shape) times
+    orders = th.arange(1, n_terms, dtype=th.float64, device=time.device).view(-1, *([1] * time.dim()))
+    ratios = th.cat([th.ones_like(time)[None], time[None] / orders])
+    coefficients = (th.cumprod(ratios, dim=0) * th.exp(-time)[None]).to(adjacency.dtype)
     identity = th.eye(adjacency.shape[-1], dtype=adjacency.dtype, device=adjacency.device)
     block_size = _series_block_size(n_terms)
     # S'^1 .. S'^(s-1) for the blocks, S'^s for Horner's rule (only with more than one block)
@@ -219,11 +220,14 @@ def _heat_kernel_unchecked(
         powers.append(powers[-1] @ normalized)
 
     def block(start: int) -> th.Tensor:
-        # sum_{i < s} c_(start + i) S'^i
-        total = coefficients[start] * identity
-        for offset in range(1, min(block_size, n_terms - start)):
+        # sum_{i < s} c_(start + i) S'^i, the identity term added last, on the diagonal
+        n_block_terms = min(block_size, n_terms - start)
+        if n_block_terms == 1:
+            return coefficients[start] * identity
+        total = coefficients[start + 1] * powers[0]
+        for offset in range(2, n_block_terms):
             total = th.addcmul(total, coefficients[start + offset], powers[offset - 1])
-        return total
+        return total + coefficients[start] * identity
 
     starts = range(0, n_terms, block_size)
     kernel = block(starts[-1])
