@@ -562,11 +562,16 @@ def copy_results(spec: RunSpec, run_dir: Path, results_dir: Path) -> Path:
 
     state = read_state(run_dir)
     final = model_path(spec, run_dir)
+    # the code each training segment ran (the commit when it started; segments of older runners have none), in order
+    train_commits = list(dict.fromkeys(segment["commit"] for segment in state.get("segments", []) if segment.get("commit")))
     run = dict(run_id=spec.run_id, entry=spec.entry, label=spec.label, algo=spec.algo, env=spec.env, seed=spec.seed,
                n_timesteps=spec.n_timesteps, agent_steps=zoo.model_steps(final) if final.is_file() else None,
                train_wall_seconds=round(sum(segment["seconds"] for segment in state.get("segments", [])), 1),
                train_segments=len(state.get("segments", [])), evaluate_wall_seconds=state.get("evaluate_seconds"),
-               commit=git_commit_hash(), finished=time.strftime("%Y-%m-%dT%H:%M:%S"), run_folder=str(folder),
+               # commit: the code the last training segment ran (the checkout's commit now when no segment says)
+               commit=train_commits[-1] if train_commits else git_commit_hash(), train_commits=train_commits,
+               evaluate_commit=state.get("evaluate_commit"),
+               finished=time.strftime("%Y-%m-%dT%H:%M:%S"), run_folder=str(folder),
                # the machine that finished the run (its last segment; state.json has the segments): without native
                # bfloat16, precision="auto" trains the encoders in float32 on the CPU
                finished_on=machine_summary())
@@ -693,6 +698,9 @@ class Job:
     process: Optional[subprocess.Popen] = None
     phase: str = ""
     started: float = 0.0
+    #: the checkout's commit when the running child started: the code it imported (a later commit on main, e.g.
+    #: another run's results, does not change what it runs)
+    commit: Optional[str] = None
 
 
 class Runner:
@@ -795,6 +803,7 @@ class Runner:
                 job.process = subprocess.Popen(command, stdout=log_file, stderr=subprocess.STDOUT, env=env,
                                                cwd=str(REPO_ROOT), start_new_session=True)
             job.started = time.time()
+            job.commit = git_commit_hash()
             update_lock(job.folder, job.process.pid)
             return True
         return False
@@ -806,10 +815,12 @@ class Runner:
             state = read_state(job.folder)
             if job.phase in ("train", "restart", "resume"):
                 state.setdefault("segments", []).append(dict(phase=job.phase, seconds=round(seconds, 1),
-                                                             returncode=returncode, ended=time.strftime("%Y-%m-%dT%H:%M:%S")))
+                                                             returncode=returncode, ended=time.strftime("%Y-%m-%dT%H:%M:%S"),
+                                                             commit=job.commit))
                 state["trained"] = returncode == 0
             elif returncode == 0:
                 state["evaluate_seconds"] = round(seconds, 1)
+                state["evaluate_commit"] = job.commit
             write_state(job.folder, state)
         if returncode == 0:
             return True

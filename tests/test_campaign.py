@@ -330,6 +330,9 @@ def test_run_then_skip_then_resume_an_interrupted_run(tmp_path):
         assert sorted(line.split(",")[5] for line in file.readlines()[1:]) == ["False", "True"]  # both protocols
     run = json.loads((results / "coolman_s0" / "run.json").read_text())
     assert run["agent_steps"] >= 96 and run["train_wall_seconds"] > 0 and run["seed"] == 0
+    # the code it ran: the checkout's commit when each child started (this checkout's HEAD throughout the test)
+    head = campaign.git_commit_hash()
+    assert run["commit"] == head and run["train_commits"] == ([head] if head else []) and run["evaluate_commit"] == head
     # where it ran: on a CPU without native bfloat16 precision="auto" trained it in float32
     assert run["finished_on"]["auto_precision_cpu"] == ("bf16" if run["finished_on"]["native_bf16"] else "fp32")
     assert run["finished_on"]["cpu"] and run["finished_on"]["torch"]
