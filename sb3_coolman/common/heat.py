@@ -169,8 +169,8 @@ def heat_kernel(adjacency: th.Tensor, t: TimeLike, mask: Optional[th.Tensor] = N
 def _series_block_size(n_terms: int) -> int:
     """
     Block size s of the Paterson-Stockmeyer evaluation of a polynomial with ``n_terms`` terms that needs the fewest
-    matrix products: the powers S^2 .. S^s (s - 1 products, S^s only when there is more than one block), then one
-    product per further block of Horner's rule in S^s.
+    matrix products: the powers S^2 .. S^(s-1) for the blocks (s - 2 products), S^s when there is more than one
+    block (one more), then one product per further block of Horner's rule in S^s.
     """
 
     def n_products(block: int) -> int:
@@ -220,7 +220,7 @@ def _heat_kernel_unchecked(
         powers.append(powers[-1] @ normalized)
 
     def block(start: int) -> th.Tensor:
-        # sum_{i < s} c_(start + i) S'^i, the identity term added last, on the diagonal
+        # sum_{i < s} c_(start + i) S'^i, the identity term added last (slightly faster than starting the sum with it)
         n_block_terms = min(block_size, n_terms - start)
         if n_block_terms == 1:
             return coefficients[start] * identity
