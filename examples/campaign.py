@@ -852,22 +852,15 @@ class Runner:
 
     def _commit(self, path: Union[Path, list[Path]], message: str) -> None:
         """Commit ``path`` (a run's results folder, or a scale entry's files) and the summaries, nothing else staged."""
-        paths = [str(item) for item in (path if isinstance(path, list) else [path]) if item.exists()]
-        if not paths:  # git add / commit without paths would take everything staged
+        paths = [item for item in (path if isinstance(path, list) else [path]) if item.exists()]
+        if not paths:
             self.log(f"WARNING: nothing to commit for {message!r}: {path} does not exist")
             return
-        paths += [str(self.results_dir / name) for name in ("summary.md", "summary.csv", "runs.csv")
+        paths += [self.results_dir / name for name in ("summary.md", "summary.csv", "runs.csv")
                   if (self.results_dir / name).is_file()]
-        result = subprocess.run(["git", "-C", str(self.results_dir), "add", "--", *paths], capture_output=True, text=True)
-        if result.returncode == 0:
-            unchanged = subprocess.run(["git", "-C", str(self.results_dir), "diff", "--cached", "--quiet", "--", *paths],
-                                       capture_output=True, text=True)
-            if unchanged.returncode == 0:  # e.g. a plot redrawn from the same runs
-                return
-            result = subprocess.run(["git", "-C", str(self.results_dir), "commit", "-q", "-m", message, "--", *paths],
-                                    capture_output=True, text=True)
-        if result.returncode != 0:
-            self.log(f"WARNING: git commit of {path} failed: {(result.stderr or result.stdout).strip()}")
+        problem = zoo.git_commit_paths(paths, message)
+        if problem is not None:
+            self.log(f"WARNING: git commit of {path} failed: {problem}")
 
     def _spec(self, run_id: str) -> Optional[RunSpec]:
         return next((spec for spec in self.campaign.runs if spec.run_id == run_id), None)

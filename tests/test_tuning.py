@@ -11,13 +11,16 @@ interrupts) swap only the trainer for :func:`cheap_trainer` (``trainer=`` / ``--
 
 import contextlib
 import copy
+import dataclasses
 import importlib.util
 import math
 import os
+import shutil
 import signal
 import sqlite3
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -37,7 +40,14 @@ from sb3_coolman.tuning import (
     write_summary,
 )
 from sb3_coolman.tuning.objective import DivergenceError, merge_policy_kwargs, train_and_evaluate
-from sb3_coolman.tuning.storage import convert_journal, embedded_storage_path, make_storage, sqlite_url
+from sb3_coolman.tuning.storage import (
+    convert_journal,
+    embedded_storage_path,
+    finished_trial_count,
+    make_storage,
+    snapshot_database,
+    sqlite_url,
+)
 from sb3_coolman.tuning.study import check_study_settings
 
 REPO_ROOT = Path(__file__).resolve().parent.parent
@@ -403,6 +413,134 @@ def test_cli_rejects_bad_input(tmp_path, capsys):
     # errors found past argparse (here: a budget too small for one rollout) are one line and status 2, too
     status = tune.cli(["-n", "64", "--n-trials", "1", "-f", str(tmp_path), "--trainer", f"{Path(__file__)}:cheap_trainer"])
     assert status == 2 and "raise --n-timesteps" in capsys.readouterr().err
+
+
+def _git(repo, *args):
+    return subprocess.run(["git", "-C", str(repo), *args], capture_output=True, text=True, check=True).stdout
+
+
+def _git_repo(path):
+    path.mkdir(parents=True, exist_ok=True)
+    _git(path, "init", "-q")
+    _git(path, "config", "user.email", "t@example.com")
+    _git(path, "config", "user.name", "t")
+    return path
+
+
+def _trial_record(study):
+    return [(trial.number, trial.state, trial.value, trial.params) for trial in study.get_trials(deepcopy=False)]
+
+
+def test_results_folder_keeps_the_study_and_a_new_machine_continues_from_it(tmp_path, capsys):
+    """The copy in the results folder (what the repository keeps) is written after every trial; a run folder that
+    is gone (a new machine) starts from it, and the study goes on up to its cap with nothing lost."""
+    settings = cheap_settings()
+    results = tmp_path / "repo" / "docs" / "tuning" / "kept"
+    config = StudyConfig(study_name="kept", run_folder=tmp_path / "machine1" / "kept", n_trials=10, max_total_trials=3,
+                         results_folder=results)
+    first = run_study(settings, config, trainer=cheap_trainer)
+    before = _trial_record(first)
+    assert len(before) == 3
+    copy_path = embedded_storage_path(results)
+    assert finished_trial_count(copy_path, "kept") == 3  # written after each trial, so complete already here
+    for name in ("trials.csv", "trials.md", "best_hyperparams.yml", "param_importances.png"):
+        assert (results / name).is_file(), name
+    assert not list(results.glob(".*.partial"))
+
+    # a new machine: no run folder; the same study continues from the copy up to a larger cap
+    config = dataclasses.replace(config, run_folder=tmp_path / "machine2" / "kept", max_total_trials=5)
+    second = run_study(settings, config, trainer=cheap_trainer)
+    assert "Study 'kept' restored from" in capsys.readouterr().out
+    after = _trial_record(second)
+    assert after[:3] == before and n_finished(second) == 5
+    assert finished_trial_count(copy_path, "kept") == 5
+
+    # an older run folder beside a newer copy is refused, and neither file is touched
+    stale = tmp_path / "machine3" / "kept"
+    stale.mkdir(parents=True)
+    shutil.copy2(embedded_storage_path(config.run_folder), stale / "study.db")
+    copy_bytes = copy_path.read_bytes()
+    stale_config = dataclasses.replace(config, run_folder=stale, max_total_trials=6)
+    run_study(settings, dataclasses.replace(stale_config, results_folder=None), trainer=cheap_trainer)  # 6 there now
+    stale_bytes = (stale / "study.db").read_bytes()
+    newer = dataclasses.replace(config, run_folder=tmp_path / "machine2" / "kept", max_total_trials=7)
+    run_study(settings, newer, trainer=cheap_trainer)  # the copy: 7
+    copy_bytes = copy_path.read_bytes()
+    with pytest.raises(ValueError, match="the run folder is older than the copy"):
+        run_study(settings, stale_config, trainer=cheap_trainer)
+    assert (stale / "study.db").read_bytes() == stale_bytes and copy_path.read_bytes() == copy_bytes
+
+
+def test_interrupted_cli_leaves_its_queued_trial_in_the_copy_and_git_commits_it(tmp_path):
+    """Ctrl-C through tune.py: the interrupted trial is queued again in the copy as well, and committed; a new
+    machine runs it first, with the same parameters."""
+    repo = _git_repo(tmp_path / "repo")
+    (repo / "other.txt").write_text("staged, not ours")
+    _git(repo, "add", "other.txt")
+    tune = _load_tune_module()
+    args = [*_cheap_cli_args(tmp_path / "machine1", n_trials=5, study_name="carried"), "--max-total-trials", "4",
+            "--results-dir", str(repo / "tuning"), "--git-commit"]
+    os.environ["CHEAP_INTERRUPT_TRIAL"] = "2"
+    try:
+        assert tune.cli(args) == 130
+    finally:
+        del os.environ["CHEAP_INTERRUPT_TRIAL"]
+    copy_path = repo / "tuning" / "carried" / "study.db"
+    study = optuna.load_study(study_name="carried", storage=sqlite_url(copy_path))
+    assert states(study) == [TrialState.COMPLETE, TrialState.COMPLETE, TrialState.FAIL, TrialState.WAITING]
+    queued_params = study.trials[3].params
+    log = _git(repo, "log", "--format=%s").splitlines()
+    assert log[0] == "tuning carried: 2 finished trials"
+    assert "tuning/carried/study.db" in _git(repo, "show", "--name-only", "--format=").split()
+    assert "A  other.txt" in _git(repo, "status", "--short")  # not swept into the commits
+    assert _git(repo, "status", "--short", "--", "tuning") == ""  # everything written is committed
+
+    new_machine = [*_cheap_cli_args(tmp_path / "machine2", n_trials=5, study_name="carried"), "--max-total-trials", "4",
+                   "--results-dir", str(repo / "tuning")]
+    assert tune.cli(new_machine) == 0
+    study = optuna.load_study(study_name="carried", storage=sqlite_url(copy_path))
+    assert n_finished(study) == 4 and study.trials[3].state == TrialState.COMPLETE
+    assert study.trials[3].params == queued_params
+
+
+def test_snapshot_is_consistent_while_a_writer_holds_a_transaction(tmp_path):
+    live = tmp_path / "live.db"
+    with contextlib.closing(sqlite3.connect(live)) as connection:
+        connection.execute("CREATE TABLE t (x INTEGER)")
+        connection.execute("INSERT INTO t VALUES (1)")
+        connection.commit()
+        connection.execute("BEGIN IMMEDIATE")  # a worker in the middle of a write
+        connection.execute("INSERT INTO t VALUES (2)")
+        snapshot_database(live, tmp_path / "copy" / "study.db")
+        connection.commit()
+    with contextlib.closing(sqlite3.connect(tmp_path / "copy" / "study.db")) as copied:
+        assert copied.execute("SELECT x FROM t").fetchall() == [(1,)]  # committed rows only, and a readable file
+    assert [path.name for path in (tmp_path / "copy").iterdir()] == ["study.db"]
+
+
+def test_cli_git_commit_needs_results_dir(tmp_path, capsys):
+    with pytest.raises(SystemExit) as exit_info:
+        _load_tune_module().cli(["--git-commit", "-f", str(tmp_path)])
+    assert exit_info.value.code == 2 and "pass --results-dir too" in capsys.readouterr().err
+
+
+def test_git_commit_paths_waits_for_another_gits_index_lock(tmp_path):
+    repo = _git_repo(tmp_path / "repo")
+    (repo / "result.csv").write_text("a,b\n")
+    lock = repo / ".git" / "index.lock"
+    lock.write_text("")
+    assert "index.lock" in zoo.git_commit_paths([repo / "result.csv"], "first", retries=0)
+    assert _git(repo, "status", "--short") == "?? result.csv\n"  # nothing half done
+    timer = threading.Timer(1.0, lock.unlink)  # the other git process finishes
+    timer.start()
+    try:
+        assert zoo.git_commit_paths([repo / "result.csv"], "second", retries=20, retry_delay=0.2) is None
+    finally:
+        timer.join()
+    assert _git(repo, "log", "--format=%s") == "second\n"
+    assert zoo.git_commit_paths([repo / "result.csv"], "unchanged") is None  # nothing to commit is not an error
+    assert _git(repo, "log", "--format=%s") == "second\n"
+    assert "do not exist" in zoo.git_commit_paths([repo / "missing.csv"], "missing")
 
 
 # ----------------------------------------------------------------------------------------------------------------------

@@ -18,7 +18,10 @@ trials after a third of their evaluations, and a diverging trial is pruned. As i
 worker runs, and ``--max-total-trials`` caps the study over all workers and runs (finished, running and queued trials).
 
 The run folder ``<log folder>/tuning/<study name>/`` receives the embedded storage, ``trials.csv``, ``trials.md``,
-``param_importances.png``, ``optimization_history.png`` and ``best_hyperparams.yml``, which trains as is:
+``param_importances.png``, ``optimization_history.png`` and ``best_hyperparams.yml``; with ``--results-dir DIR``
+(e.g. ``docs/results/tuning`` in the repository, ``--git-commit`` to commit it) the same and a consistent copy of
+``study.db`` go to ``DIR/<study name>/`` after every trial, and a run folder without ``study.db`` starts from that
+copy, so that a study continues on a new machine. ``best_hyperparams.yml`` trains as is:
 
     python examples/train.py --algo coolman_ppo --env battle-8v8 -conf logs/tuning/<study>/best_hyperparams.yml
 """
@@ -67,6 +70,12 @@ def build_parser() -> argparse.ArgumentParser:
                         help="study name (default: <algo>-<env>-<search space>-<n timesteps>, the same for the same command)")
     parser.add_argument("-f", "--log-folder", default=str(default_log_folder()),
                         help="root log folder; the run folder is <log folder>/tuning/<study name> (default: logs)")
+    parser.add_argument("--results-dir", default=None,
+                        help="also keep the study in <results dir>/<study name>/ (e.g. docs/results/tuning in the "
+                             "repository): the summary and a consistent copy of study.db after every trial; a run "
+                             "folder without study.db starts from that copy, so a new machine continues the study")
+    parser.add_argument("--git-commit", action="store_true",
+                        help="git-commit the --results-dir folder each time it is written (nothing else staged)")
     parser.add_argument("--sampler", choices=("tpe", "random"), default="tpe", help="sampler (default: tpe)")
     parser.add_argument("--pruner", choices=("median", "none"), default="median", help="pruner (default: median)")
     parser.add_argument("--n-startup-trials", type=int, default=5,
@@ -147,6 +156,8 @@ def main(argv: Optional[list[str]] = None) -> int:
         parser.error(journal_storage_error(args.storage))
     if args.storage is not None and not is_rdb_url(args.storage):
         parser.error(f"--storage {args.storage!r}: expected an SQLAlchemy URL such as postgresql://user:password@host:port/db")
+    if args.git_commit and args.results_dir is None:
+        parser.error("--git-commit commits the --results-dir folder: pass --results-dir too (e.g. docs/results/tuning)")
 
     # Matplotlib only writes PNG files here: no display needed.
     os.environ.setdefault("MPLBACKEND", "Agg")
@@ -156,7 +167,7 @@ def main(argv: Optional[list[str]] = None) -> int:
         torch.set_num_threads(args.num_threads)
 
     from sb3_coolman.tuning.objective import CoolmanObjective
-    from sb3_coolman.tuning.study import StudyConfig, create_or_load_study, default_study_name, run_study, write_summary
+    from sb3_coolman.tuning.study import StudyConfig, create_or_load_study, default_study_name, mirror_study, run_study
 
     conf_file = args.conf_file if args.conf_file is not None else DEFAULT_CONF
     base_hyperparams, source = load_hyperparams(DEFAULT_ALGO, args.env, conf_file=conf_file)
@@ -194,6 +205,8 @@ def main(argv: Optional[list[str]] = None) -> int:
         timeout=args.timeout,
         wait_for_running=not args.no_wait,
         poll_interval=args.poll_interval,
+        results_folder=None if args.results_dir is None else Path(args.results_dir) / study_name,
+        git_commit=args.git_commit,
     )
     trainer = load_callable(args.trainer) if args.trainer else None
     objective = CoolmanObjective(settings, trainer=trainer)
@@ -212,7 +225,7 @@ def main(argv: Optional[list[str]] = None) -> int:
         except KeyboardInterrupt:
             status = 130
             study = create_or_load_study(config, settings)
-    written = write_summary(study, objective, config.run_folder)
+    written = mirror_study(study, objective, config)
     finished = sum(trial.state.name in ("COMPLETE", "PRUNED") for trial in study.get_trials(deepcopy=False))
     cap = "" if args.max_total_trials is None else f" (cap: {args.max_total_trials})"
     print(f"{finished} finished trials in study {study_name!r}{cap}")

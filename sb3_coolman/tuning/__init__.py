@@ -11,7 +11,9 @@ command line is ``tuning/tune.py`` in the repository; the pieces are here:
 - :func:`make_storage`: the embedded SQLite file or PostgreSQL, both with Optuna's heartbeats and retries of dead
   workers' trials (:func:`convert_journal` for a study in a journal file of earlier versions);
 - :func:`run_study` and :func:`write_summary`: create or resume a study, run trials in it (per worker, up to a
-  study-wide cap), write the trials table, the importance plot and the best trial as an RL Zoo YAML entry.
+  study-wide cap), write the trials table, the importance plot and the best trial as an RL Zoo YAML entry;
+  :func:`mirror_study`: the same, with a consistent copy of the embedded storage, into a second folder (the
+  repository's) from which a new machine continues the study.
 """
 
 from sb3_coolman.tuning.objective import (
@@ -27,6 +29,7 @@ from sb3_coolman.tuning.study import (
     StudyConfig,
     create_or_load_study,
     default_study_name,
+    mirror_study,
     run_study,
     write_summary,
 )
@@ -43,6 +46,7 @@ __all__ = [
     "create_or_load_study",
     "default_study_name",
     "make_storage",
+    "mirror_study",
     "run_study",
     "sample_coolman_params",
     "train_and_evaluate",

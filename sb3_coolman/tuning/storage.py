@@ -29,12 +29,18 @@ so a few workers may share one file on a local disk (each waits up to :data:`SQL
 lock); many workers, several machines or a network file system call for PostgreSQL. A run folder that still holds a
 ``study.journal`` is converted on first use (:func:`convert_journal`): nothing of it is lost, and the journal is kept
 as ``study.journal.converted``.
+
+A run folder outside the repository is lost with its machine: :func:`snapshot_database` copies a live ``study.db``
+consistently (into the repository's results folder, after every trial), and :func:`restore_embedded_storage` starts
+a run folder that has none from that copy.
 """
 
+import contextlib
 import copy
 import importlib.util
 import os
 import random
+import sqlite3
 import time
 import uuid
 import warnings
@@ -329,6 +335,91 @@ def _journal_studies_missing_from(journal: Path, database: Path) -> list[str]:
         return missing
     finally:
         target.engine.dispose()
+
+
+def finished_trial_count(database: Union[str, Path], study_name: str) -> int:
+    """
+    :param database: an SQLite file of Optuna's.
+    :param study_name: a study's name.
+    :return: how many complete or pruned trials the study has there (0 when the file does not hold the study).
+    """
+    storage = _connect_rdb(sqlite_url(database))
+    try:
+        try:
+            study_id = storage.get_study_id_from_name(study_name)
+        except KeyError:
+            return 0
+        return len(storage.get_all_trials(study_id, deepcopy=False, states=(TrialState.COMPLETE, TrialState.PRUNED)))
+    finally:
+        storage.engine.dispose()
+
+
+def _backup_database(source: Path, target: Path) -> None:
+    """Copy an SQLite file that workers may be writing to, consistently (SQLite's online backup), into ``target``."""
+    target.parent.mkdir(parents=True, exist_ok=True)
+    with contextlib.closing(sqlite3.connect(f"file:{source}?mode=ro", uri=True, timeout=SQLITE_BUSY_TIMEOUT)) as reader, \
+            contextlib.closing(sqlite3.connect(target)) as writer:
+        reader.backup(writer)
+
+
+def snapshot_database(source: Union[str, Path], destination: Union[str, Path]) -> Path:
+    """
+    Replace ``destination`` with a consistent copy of the SQLite file ``source``, also while workers write to it: a
+    plain file copy taken in the middle of a write could be torn. The copy is written beside ``destination`` and
+    renamed over it, so that a reader (or ``git add``) never sees half a file.
+
+    :param source: the live database (a run folder's ``study.db``).
+    :param destination: where the copy goes (e.g. the study's results folder in the repository).
+    :return: ``destination``.
+    """
+    source, destination = Path(source), Path(destination)
+    partial = destination.with_name(f".{destination.name}.{uuid.uuid4().hex}.partial")
+    try:
+        _backup_database(source, partial)
+        os.replace(partial, destination)
+    finally:
+        partial.unlink(missing_ok=True)
+    return destination
+
+
+def restore_embedded_storage(run_folder: Union[str, Path], copy_folder: Union[str, Path], study_name: str) -> Optional[int]:
+    """
+    Start a run folder that has no ``study.db`` from the copy in ``copy_folder`` (what
+    :func:`sb3_coolman.tuning.study.mirror_study` keeps there, typically committed with the repository), so that a
+    study continues on a machine where its run folder is gone. Trials that were running when the copy was taken have
+    a heartbeat that stopped: they are failed and retried with the same parameters once the grace period is over,
+    like those of any dead worker; queued ones run first. Safe when several workers start at once: the first to link
+    its copy wins.
+
+    :param run_folder: the study's run folder.
+    :param copy_folder: the folder with the saved copy (``<copy_folder>/study.db``).
+    :param study_name: the study (to compare a run folder's own database with the copy).
+    :return: the number of finished trials restored, or ``None`` when nothing was restored: no copy, or a run folder
+        whose own database holds at least as many finished trials of the study.
+    :raises ValueError: when the run folder's own database holds fewer finished trials of the study than the copy
+        (an older run folder beside a newer copy: nothing is overwritten; the message says what to move away).
+    """
+    database, saved = embedded_storage_path(run_folder), embedded_storage_path(copy_folder)
+    if not saved.is_file() or database.resolve() == saved.resolve():
+        return None
+    if database.is_file():
+        n_local, n_saved = finished_trial_count(database, study_name), finished_trial_count(saved, study_name)
+        if n_local < n_saved:
+            raise ValueError(
+                f"{database} holds {n_local} finished trials of study {study_name!r}, the copy {saved} {n_saved}: the "
+                f"run folder is older than the copy. Nothing was changed. To continue from the copy, move {database} "
+                "away and rerun; to keep the run folder's study, move the copy away (or pass another --results-dir)."
+            )
+        return None
+    partial = database.with_name(f".{database.name}.{uuid.uuid4().hex}.restoring")
+    try:
+        _backup_database(saved, partial)
+        os.link(partial, database)  # atomic, and fails when another worker restored first
+    except FileExistsError:
+        return None
+    finally:
+        partial.unlink(missing_ok=True)
+    return finished_trial_count(database, study_name)
 
 
 def get_trial(study: optuna.Study, number: int) -> FrozenTrial:

@@ -15,6 +15,7 @@ The summary (:func:`write_summary`) goes to the run folder: ``trials.csv`` and `
 as is.
 """
 
+import contextlib
 import copy
 import csv
 import dataclasses
@@ -22,12 +23,18 @@ import datetime
 import json
 import math
 import os
+import shutil
 import socket
 import time
 import uuid
 import warnings
 from pathlib import Path
 from typing import Any, Callable, Optional, Union
+
+try:
+    import fcntl
+except ImportError:  # Windows: workers sharing one run folder there may interleave their summary files
+    fcntl = None
 
 import optuna
 import yaml
@@ -39,11 +46,15 @@ from sb3_coolman.tuning.storage import (
     WORKER_ATTR,
     WORKER_HOST_ATTR,
     WORKER_PID_ATTR,
+    embedded_storage_path,
     make_retry_callback,
     make_storage,
     requeue_interrupted_trial,
+    restore_embedded_storage,
+    snapshot_database,
 )
 from sb3_coolman.zoo.hyperparams import to_yaml_value
+from sb3_coolman.zoo.runs import git_commit_paths
 
 #: Study user attribute holding :meth:`ObjectiveSettings.to_record`.
 SETTINGS_ATTR = "sb3_coolman_settings"
@@ -83,6 +94,13 @@ class StudyConfig:
         the retries of those whose worker dies meanwhile) before returning, so that the study it leaves, and the
         summary written from it, holds no ``RUNNING`` trial.
     :param poll_interval: seconds between two checks while waiting (default: the heartbeat interval, at most 10 s).
+    :param results_folder: a second home for the study, typically in the repository (``tune.py --results-dir``):
+        after every trial of this worker, and by :func:`mirror_study`, the summary and (with the embedded storage) a
+        consistent copy of ``study.db`` go there; a run folder without ``study.db`` starts from that copy
+        (:func:`~sb3_coolman.tuning.storage.restore_embedded_storage`), so that a study continues on a new machine
+        from what was committed. ``None``: the run folder only.
+    :param git_commit: commit ``results_folder`` each time it is written (``git commit -- <folder>``, nothing else
+        staged is swept in).
     """
 
     study_name: str
@@ -100,9 +118,15 @@ class StudyConfig:
     timeout: Optional[float] = None
     wait_for_running: bool = True
     poll_interval: Optional[float] = None
+    results_folder: Optional[Union[str, Path]] = None
+    git_commit: bool = False
 
     def __post_init__(self) -> None:
         self.run_folder = Path(self.run_folder)
+        if self.results_folder is not None:
+            self.results_folder = Path(self.results_folder)
+        if self.git_commit and self.results_folder is None:
+            raise ValueError("git_commit needs a results_folder (tune.py: --git-commit needs --results-dir).")
         if self.n_trials < 1:
             raise ValueError(f"n_trials must be at least 1, got {self.n_trials}.")
         if self.max_total_trials is not None and self.max_total_trials < 1:
@@ -220,6 +244,11 @@ def create_or_load_study(config: StudyConfig, settings: ObjectiveSettings) -> op
     :return: the study (its sampler is replaced by :func:`run_study` with a run-specific seed).
     """
     config.run_folder.mkdir(parents=True, exist_ok=True)
+    if config.storage is None and config.results_folder is not None:
+        restored = restore_embedded_storage(config.run_folder, config.results_folder, config.study_name)
+        if restored is not None:
+            print(f"Study {config.study_name!r} restored from {embedded_storage_path(config.results_folder)} "
+                  f"({restored} finished trials) into {config.run_folder}.")
     storage = make_storage(
         config.storage, config.run_folder, heartbeat_interval=config.heartbeat_interval,
         grace_period=config.grace_period, max_retry=config.max_retry,
@@ -303,6 +332,16 @@ def run_study(
         return value
 
     callbacks = [] if config.max_total_trials is None else [MaxTrialsCallback(config.max_total_trials, COUNTED_STATES)]
+    if config.results_folder is not None:
+        def mirror_after_trial(study: optuna.Study, trial: FrozenTrial) -> None:
+            # after each trial of this worker, so that a session that ends hard loses at most the trials still
+            # running; a copy that fails (a full disk) must not stop the study, whose run folder holds everything
+            try:
+                mirror_study(study, objective, config)
+            except Exception as error:
+                warnings.warn(f"copying study {study.study_name!r} into {config.results_folder} failed: {error!r}")
+
+        callbacks.append(mirror_after_trial)
     deadline = None if config.timeout is None else time.monotonic() + config.timeout
     try:
         fail_dead_workers_trials(study)
@@ -542,4 +581,51 @@ def write_summary(study: optuna.Study, objective: CoolmanObjective, folder: Unio
     written.update(write_plots(study, folder))
     best_path = write_best_hyperparams(study, objective, folder / "best_hyperparams.yml")
     written["best_hyperparams"] = best_path if best_path is not None else "not written: no complete trial yet"
+    return written
+
+
+@contextlib.contextmanager
+def _folder_lock(folder: Path):
+    """Hold an exclusive lock on ``folder`` (a lock file in it), so that workers sharing it write their summary in turn."""
+    folder.mkdir(parents=True, exist_ok=True)
+    with open(folder / ".summary.lock", "a") as handle:
+        if fcntl is not None:
+            fcntl.flock(handle, fcntl.LOCK_EX)
+        try:
+            yield
+        finally:
+            if fcntl is not None:
+                fcntl.flock(handle, fcntl.LOCK_UN)
+
+
+def mirror_study(study: optuna.Study, objective: CoolmanObjective, config: StudyConfig) -> dict[str, Any]:
+    """
+    Write the summary into the run folder and, with ``config.results_folder``, copy it there with a consistent
+    snapshot of the embedded ``study.db`` (committed when ``config.git_commit``), so that a new machine continues the
+    study from the copy (see :class:`StudyConfig`). Workers sharing the run folder take turns.
+
+    :param study: the study.
+    :param objective: the objective it runs (for the best trial's YAML).
+    :param config: where things go.
+    :return: what :func:`write_summary` wrote into the run folder.
+    """
+    with _folder_lock(config.run_folder):
+        written = write_summary(study, objective, config.run_folder)
+        if config.results_folder is None:
+            return written
+        results = Path(config.results_folder)
+        results.mkdir(parents=True, exist_ok=True)
+        for path in written.values():
+            if isinstance(path, Path):
+                partial = results / f".{path.name}.partial"
+                shutil.copy2(path, partial)
+                os.replace(partial, results / path.name)
+        if config.storage is None:
+            snapshot_database(embedded_storage_path(config.run_folder), embedded_storage_path(results))
+        if config.git_commit:
+            trials = study.get_trials(deepcopy=False)
+            n_done = sum(trial.state in (TrialState.COMPLETE, TrialState.PRUNED) for trial in trials)
+            problem = git_commit_paths([results], f"tuning {study.study_name}: {n_done} finished trials")
+            if problem is not None:
+                warnings.warn(f"git commit of {results} failed: {problem}")
     return written

@@ -8,6 +8,8 @@ Run folders, RL Zoo's layout: ``<log folder>/<algo>/<env id>_<run>/`` holds one 
 import inspect
 import os
 import re
+import subprocess
+import time
 from pathlib import Path
 from typing import Any, Optional, Union
 
@@ -418,3 +420,47 @@ def latest_model_in_run(folder: Union[str, Path], env_id: str) -> tuple[Path, in
         )
     steps, _, path = max(readable)  # at equal steps, prefer a checkpoint (it has the replay buffer beside it)
     return path, steps, damaged[::-1]
+
+
+#: What git prints when another git process (a second campaign runner, a tuning worker) holds the index lock.
+_GIT_LOCK_MESSAGE = "index.lock"
+
+
+def git_commit_paths(
+    paths: list[Union[str, Path]], message: str, retries: int = 30, retry_delay: float = 1.0
+) -> Optional[str]:
+    """
+    Commit ``paths`` in their git checkout, and nothing else that happens to be staged (``git commit -- <paths>``),
+    so that several processes (campaign runners, tuning workers) may commit their results into the same checkout.
+
+    :param paths: files or folders of one checkout; those that do not exist are left out.
+    :param message: the commit message.
+    :param retries: how many times to retry while another git process holds the checkout's index lock.
+    :param retry_delay: seconds between two tries.
+    :return: ``None`` when committed, or when nothing changed; otherwise why not (git's message), for a warning:
+        results are never lost by a failed commit, they stay in the working tree.
+    """
+    existing = [str(path) for path in paths if Path(path).exists()]
+    if not existing:  # git add / commit without paths would take everything staged
+        return f"nothing to commit: {', '.join(str(path) for path in paths)} do not exist"
+    first = Path(existing[0])
+    checkout = str(first if first.is_dir() else first.parent)
+    commands = (
+        ["add", "--", *existing],
+        ["diff", "--cached", "--quiet", "--", *existing],  # exit status 0: nothing changed (e.g. a plot redrawn as it was)
+        ["commit", "-q", "-m", message, "--", *existing],
+    )
+    for step, arguments in enumerate(commands):
+        for attempt in range(retries + 1):
+            result = subprocess.run(["git", "-C", checkout, *arguments], capture_output=True, text=True)
+            output = (result.stderr or result.stdout).strip()
+            if result.returncode == 0 or _GIT_LOCK_MESSAGE not in output or attempt == retries:
+                break
+            time.sleep(retry_delay)
+        if step == 1:
+            if result.returncode == 0:
+                return None
+            continue
+        if result.returncode != 0:
+            return f"git {arguments[0]} failed: {output}"
+    return None
