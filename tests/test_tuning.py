@@ -43,7 +43,7 @@ from sb3_coolman.tuning.objective import DivergenceError, merge_policy_kwargs, t
 from sb3_coolman.tuning.storage import (
     convert_journal,
     embedded_storage_path,
-    finished_trial_count,
+    finished_trials,
     make_storage,
     snapshot_database,
     sqlite_url,
@@ -442,7 +442,7 @@ def test_results_folder_keeps_the_study_and_a_new_machine_continues_from_it(tmp_
     before = _trial_record(first)
     assert len(before) == 3
     copy_path = embedded_storage_path(results)
-    assert finished_trial_count(copy_path, "kept") == 3  # written after each trial, so complete already here
+    assert len(finished_trials(copy_path, "kept")) == 3  # written after each trial, so complete already here
     for name in ("trials.csv", "trials.md", "best_hyperparams.yml", "param_importances.png"):
         assert (results / name).is_file(), name
     assert not list(results.glob(".*.partial"))
@@ -453,50 +453,76 @@ def test_results_folder_keeps_the_study_and_a_new_machine_continues_from_it(tmp_
     assert "Study 'kept' restored from" in capsys.readouterr().out
     after = _trial_record(second)
     assert after[:3] == before and n_finished(second) == 5
-    assert finished_trial_count(copy_path, "kept") == 5
+    assert len(finished_trials(copy_path, "kept")) == 5
 
     # an older run folder beside a newer copy is refused, and neither file is touched
     stale = tmp_path / "machine3" / "kept"
     stale.mkdir(parents=True)
     shutil.copy2(embedded_storage_path(config.run_folder), stale / "study.db")
-    copy_bytes = copy_path.read_bytes()
     stale_config = dataclasses.replace(config, run_folder=stale, max_total_trials=6)
     run_study(settings, dataclasses.replace(stale_config, results_folder=None), trainer=cheap_trainer)  # 6 there now
     stale_bytes = (stale / "study.db").read_bytes()
     newer = dataclasses.replace(config, run_folder=tmp_path / "machine2" / "kept", max_total_trials=7)
-    run_study(settings, newer, trainer=cheap_trainer)  # the copy: 7
+    run_study(settings, newer, trainer=cheap_trainer)  # the copy: 7, of which the stale folder lacks trial 6
     copy_bytes = copy_path.read_bytes()
-    with pytest.raises(ValueError, match="the run folder is older than the copy"):
+    with pytest.raises(ValueError, match=r"lacks 1 of the 7 finished trials .* \(numbers \[6\]\)"):
         run_study(settings, stale_config, trainer=cheap_trainer)
     assert (stale / "study.db").read_bytes() == stale_bytes and copy_path.read_bytes() == copy_bytes
+    # a run folder holding every finished trial of the copy goes on as usual
+    assert n_finished(run_study(settings, dataclasses.replace(newer, max_total_trials=8), trainer=cheap_trainer)) == 8
+
+    with pytest.raises(ValueError, match=r"its copy of study\.db would replace the live one"):
+        dataclasses.replace(config, results_folder=config.run_folder)
 
 
-def test_interrupted_cli_leaves_its_queued_trial_in_the_copy_and_git_commits_it(tmp_path):
+def test_restored_copy_requeues_the_trials_that_were_running(tmp_path, capsys):
+    """A copy taken while a trial ran (here one asked for and never told, before its first heartbeat, which no
+    heartbeat check would ever fail) restores with that trial failed and queued again, run first, same parameters."""
+    settings = cheap_settings()
+    results = tmp_path / "repo" / "running"
+    config = StudyConfig(study_name="running", run_folder=tmp_path / "machine1", n_trials=10, max_total_trials=2,
+                         results_folder=results)
+    run_study(settings, config, trainer=cheap_trainer)
+    copied = optuna.load_study(study_name="running", storage=sqlite_url(embedded_storage_path(results)))
+    orphan = copied.ask()
+    sample_coolman_params(orphan)
+    orphan_params = orphan.params
+    assert states(copied)[-1] == TrialState.RUNNING
+    del copied
+
+    restored = run_study(settings, dataclasses.replace(config, run_folder=tmp_path / "machine2", max_total_trials=3),
+                         trainer=cheap_trainer)
+    assert "Trials [2] of study 'running' were running when" in capsys.readouterr().out
+    assert states(restored) == [TrialState.COMPLETE, TrialState.COMPLETE, TrialState.FAIL, TrialState.COMPLETE]
+    assert restored.trials[3].params == orphan_params and restored.trials[3].system_attrs["failed_trial"] == 2
+
+
+def test_interrupted_cli_leaves_its_queued_trial_in_the_copy_and_git_commits_it(tmp_path, monkeypatch):
     """Ctrl-C through tune.py: the interrupted trial is queued again in the copy as well, and committed; a new
     machine runs it first, with the same parameters."""
     repo = _git_repo(tmp_path / "repo")
     (repo / "other.txt").write_text("staged, not ours")
     _git(repo, "add", "other.txt")
     tune = _load_tune_module()
+    monkeypatch.chdir(repo)  # --results-dir relative to the checkout, as in the README
     args = [*_cheap_cli_args(tmp_path / "machine1", n_trials=5, study_name="carried"), "--max-total-trials", "4",
-            "--results-dir", str(repo / "tuning"), "--git-commit"]
-    os.environ["CHEAP_INTERRUPT_TRIAL"] = "2"
-    try:
-        assert tune.cli(args) == 130
-    finally:
-        del os.environ["CHEAP_INTERRUPT_TRIAL"]
+            "--results-dir", "tuning", "--git-commit"]
+    monkeypatch.setenv("CHEAP_INTERRUPT_TRIAL", "2")
+    assert tune.cli(args) == 130
+    monkeypatch.delenv("CHEAP_INTERRUPT_TRIAL")
     copy_path = repo / "tuning" / "carried" / "study.db"
     study = optuna.load_study(study_name="carried", storage=sqlite_url(copy_path))
     assert states(study) == [TrialState.COMPLETE, TrialState.COMPLETE, TrialState.FAIL, TrialState.WAITING]
     queued_params = study.trials[3].params
-    log = _git(repo, "log", "--format=%s").splitlines()
-    assert log[0] == "tuning carried: 2 finished trials"
+    # one commit after each finished trial, and one when the command ends (the interrupted trial queued again)
+    assert _git(repo, "log", "--format=%s").splitlines() == [
+        "tuning carried: 2 finished trials", "tuning carried: 2 finished trials", "tuning carried: 1 finished trials"]
     assert "tuning/carried/study.db" in _git(repo, "show", "--name-only", "--format=").split()
     assert "A  other.txt" in _git(repo, "status", "--short")  # not swept into the commits
     assert _git(repo, "status", "--short", "--", "tuning") == ""  # everything written is committed
 
     new_machine = [*_cheap_cli_args(tmp_path / "machine2", n_trials=5, study_name="carried"), "--max-total-trials", "4",
-                   "--results-dir", str(repo / "tuning")]
+                   "--results-dir", "tuning"]
     assert tune.cli(new_machine) == 0
     study = optuna.load_study(study_name="carried", storage=sqlite_url(copy_path))
     assert n_finished(study) == 4 and study.trials[3].state == TrialState.COMPLETE

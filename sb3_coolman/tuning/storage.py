@@ -274,13 +274,19 @@ def convert_journal(
     try:
         for name in names:
             optuna.copy_study(from_study_name=name, from_storage=source, to_storage=target)
-            study = optuna.load_study(study_name=name, storage=target)
-            for trial in study.get_trials(deepcopy=False, states=(TrialState.RUNNING,)):
-                study.tell(trial.number, state=TrialState.FAIL)
-                retry(study, get_trial(study, trial.number))
+            _requeue_orphaned_trials(optuna.load_study(study_name=name, storage=target), retry)
     finally:
         target.engine.dispose()
     return names
+
+
+def _requeue_orphaned_trials(study: optuna.Study, retry: RetryHeartbeatStaleTrialCallback) -> list[int]:
+    """Fail the study's ``RUNNING`` trials, whose worker is known to be gone, and queue each again (same parameters)."""
+    numbers = [trial.number for trial in study.get_trials(deepcopy=False, states=(TrialState.RUNNING,))]
+    for number in numbers:
+        study.tell(number, state=TrialState.FAIL)
+        retry(study, get_trial(study, number))
+    return numbers
 
 
 def convert_embedded_journal(journal: Path, database: Path, max_retry: Optional[int] = 3) -> None:
@@ -337,19 +343,21 @@ def _journal_studies_missing_from(journal: Path, database: Path) -> list[str]:
         target.engine.dispose()
 
 
-def finished_trial_count(database: Union[str, Path], study_name: str) -> int:
+def finished_trials(database: Union[str, Path], study_name: str) -> dict[int, tuple]:
     """
     :param database: an SQLite file of Optuna's.
     :param study_name: a study's name.
-    :return: how many complete or pruned trials the study has there (0 when the file does not hold the study).
+    :return: the study's complete and pruned trials there, by number: (state, value, parameters) (empty when the
+        file does not hold the study).
     """
     storage = _connect_rdb(sqlite_url(database))
     try:
         try:
             study_id = storage.get_study_id_from_name(study_name)
         except KeyError:
-            return 0
-        return len(storage.get_all_trials(study_id, deepcopy=False, states=(TrialState.COMPLETE, TrialState.PRUNED)))
+            return {}
+        trials = storage.get_all_trials(study_id, deepcopy=False, states=(TrialState.COMPLETE, TrialState.PRUNED))
+        return {trial.number: (trial.state.name, trial.value, sorted(trial.params.items())) for trial in trials}
     finally:
         storage.engine.dispose()
 
@@ -357,7 +365,8 @@ def finished_trial_count(database: Union[str, Path], study_name: str) -> int:
 def _backup_database(source: Path, target: Path) -> None:
     """Copy an SQLite file that workers may be writing to, consistently (SQLite's online backup), into ``target``."""
     target.parent.mkdir(parents=True, exist_ok=True)
-    with contextlib.closing(sqlite3.connect(f"file:{source}?mode=ro", uri=True, timeout=SQLITE_BUSY_TIMEOUT)) as reader, \
+    read_only = f"{Path(source).resolve().as_uri()}?mode=ro"
+    with contextlib.closing(sqlite3.connect(read_only, uri=True, timeout=SQLITE_BUSY_TIMEOUT)) as reader, \
             contextlib.closing(sqlite3.connect(target)) as writer:
         reader.backup(writer)
 
@@ -382,44 +391,61 @@ def snapshot_database(source: Union[str, Path], destination: Union[str, Path]) -
     return destination
 
 
-def restore_embedded_storage(run_folder: Union[str, Path], copy_folder: Union[str, Path], study_name: str) -> Optional[int]:
+def restore_embedded_storage(
+    run_folder: Union[str, Path], copy_folder: Union[str, Path], study_name: str, max_retry: Optional[int] = 3
+) -> Optional[int]:
     """
     Start a run folder that has no ``study.db`` from the copy in ``copy_folder`` (what
     :func:`sb3_coolman.tuning.study.mirror_study` keeps there, typically committed with the repository), so that a
-    study continues on a machine where its run folder is gone. Trials that were running when the copy was taken have
-    a heartbeat that stopped: they are failed and retried with the same parameters once the grace period is over,
-    like those of any dead worker; queued ones run first. Safe when several workers start at once: the first to link
-    its copy wins.
+    study continues on a machine where its run folder is gone. The trials that were ``RUNNING`` when the copy was
+    taken lost their worker with the old machine: they are failed at once and queued again with the same parameters
+    (a copy can hold a trial whose first heartbeat was not written yet, which no heartbeat check would ever fail).
+    Safe when several workers start at once: the first to link its copy wins.
 
     :param run_folder: the study's run folder.
     :param copy_folder: the folder with the saved copy (``<copy_folder>/study.db``).
     :param study_name: the study (to compare a run folder's own database with the copy).
+    :param max_retry: how many times a trial is queued again in all (as :func:`make_retry_callback`).
     :return: the number of finished trials restored, or ``None`` when nothing was restored: no copy, or a run folder
-        whose own database holds at least as many finished trials of the study.
-    :raises ValueError: when the run folder's own database holds fewer finished trials of the study than the copy
-        (an older run folder beside a newer copy: nothing is overwritten; the message says what to move away).
+        with a database of its own that holds every finished trial of the copy.
+    :raises ValueError: when the run folder's own database lacks finished trials of the copy, or holds them with other
+        values (an older or another run folder beside the copy: nothing is overwritten; the message says what to move).
     """
     database, saved = embedded_storage_path(run_folder), embedded_storage_path(copy_folder)
     if not saved.is_file() or database.resolve() == saved.resolve():
         return None
     if database.is_file():
-        n_local, n_saved = finished_trial_count(database, study_name), finished_trial_count(saved, study_name)
-        if n_local < n_saved:
+        local, kept = finished_trials(database, study_name), finished_trials(saved, study_name)
+        missing = sorted(number for number, record in kept.items() if local.get(number) != record)
+        if missing:
             raise ValueError(
-                f"{database} holds {n_local} finished trials of study {study_name!r}, the copy {saved} {n_saved}: the "
-                f"run folder is older than the copy. Nothing was changed. To continue from the copy, move {database} "
-                "away and rerun; to keep the run folder's study, move the copy away (or pass another --results-dir)."
+                f"{database} lacks {len(missing)} of the {len(kept)} finished trials of study {study_name!r} in the "
+                f"copy {saved} (numbers {missing[:10]}{' ...' if len(missing) > 10 else ''}), or holds them with other "
+                "results: the run folder is older than the copy, or another study's. Nothing was changed. To continue "
+                f"from the copy, move {database} away and rerun; to keep the run folder's study, move the copy away "
+                "(or pass another --results-dir)."
             )
         return None
     partial = database.with_name(f".{database.name}.{uuid.uuid4().hex}.restoring")
     try:
         _backup_database(saved, partial)
+        storage = _connect_rdb(sqlite_url(partial))
+        try:
+            study = optuna.load_study(study_name=study_name, storage=storage)
+            requeued = _requeue_orphaned_trials(study, make_retry_callback(max_retry))
+            n_finished = len(study.get_trials(deepcopy=False, states=(TrialState.COMPLETE, TrialState.PRUNED)))
+        except KeyError:  # the copy holds other studies only: restore it as it is
+            requeued, n_finished = [], 0
+        finally:
+            storage.engine.dispose()
         os.link(partial, database)  # atomic, and fails when another worker restored first
     except FileExistsError:
         return None
     finally:
         partial.unlink(missing_ok=True)
-    return finished_trial_count(database, study_name)
+    if requeued:
+        print(f"Trials {requeued} of study {study_name!r} were running when {saved} was saved: queued again.")
+    return n_finished
 
 
 def get_trial(study: optuna.Study, number: int) -> FrozenTrial:

@@ -125,6 +125,11 @@ class StudyConfig:
         self.run_folder = Path(self.run_folder)
         if self.results_folder is not None:
             self.results_folder = Path(self.results_folder)
+            if self.results_folder.resolve() == self.run_folder.resolve():
+                raise ValueError(
+                    f"results_folder is the run folder ({self.run_folder}): its copy of study.db would replace the live "
+                    "one. Pass a results folder of its own (tune.py: --results-dir apart from -f)."
+                )
         if self.git_commit and self.results_folder is None:
             raise ValueError("git_commit needs a results_folder (tune.py: --git-commit needs --results-dir).")
         if self.n_trials < 1:
@@ -245,7 +250,7 @@ def create_or_load_study(config: StudyConfig, settings: ObjectiveSettings) -> op
     """
     config.run_folder.mkdir(parents=True, exist_ok=True)
     if config.storage is None and config.results_folder is not None:
-        restored = restore_embedded_storage(config.run_folder, config.results_folder, config.study_name)
+        restored = restore_embedded_storage(config.run_folder, config.results_folder, config.study_name, config.max_retry)
         if restored is not None:
             print(f"Study {config.study_name!r} restored from {embedded_storage_path(config.results_folder)} "
                   f"({restored} finished trials) into {config.run_folder}.")
@@ -610,22 +615,28 @@ def mirror_study(study: optuna.Study, objective: CoolmanObjective, config: Study
     :return: what :func:`write_summary` wrote into the run folder.
     """
     with _folder_lock(config.run_folder):
-        written = write_summary(study, objective, config.run_folder)
         if config.results_folder is None:
-            return written
+            return write_summary(study, objective, config.run_folder)
         results = Path(config.results_folder)
         results.mkdir(parents=True, exist_ok=True)
+        copied = []
+        if config.storage is None:  # first: the database is what a new machine needs, the summary can be redrawn
+            copied.append(snapshot_database(embedded_storage_path(config.run_folder), embedded_storage_path(results)))
+        written = write_summary(study, objective, config.run_folder)
         for path in written.values():
             if isinstance(path, Path):
-                partial = results / f".{path.name}.partial"
-                shutil.copy2(path, partial)
-                os.replace(partial, results / path.name)
-        if config.storage is None:
-            snapshot_database(embedded_storage_path(config.run_folder), embedded_storage_path(results))
+                partial = results / f".{path.name}.{uuid.uuid4().hex}.partial"
+                try:
+                    shutil.copy2(path, partial)
+                    os.replace(partial, results / path.name)
+                finally:
+                    partial.unlink(missing_ok=True)
+                copied.append(results / path.name)
         if config.git_commit:
             trials = study.get_trials(deepcopy=False)
             n_done = sum(trial.state in (TrialState.COMPLETE, TrialState.PRUNED) for trial in trials)
-            problem = git_commit_paths([results], f"tuning {study.study_name}: {n_done} finished trials")
+            # the files by name: a partial file that a killed worker left behind is never committed
+            problem = git_commit_paths(copied, f"tuning {study.study_name}: {n_done} finished trials")
             if problem is not None:
                 warnings.warn(f"git commit of {results} failed: {problem}")
     return written

@@ -433,34 +433,52 @@ def git_commit_paths(
     Commit ``paths`` in their git checkout, and nothing else that happens to be staged (``git commit -- <paths>``),
     so that several processes (campaign runners, tuning workers) may commit their results into the same checkout.
 
-    :param paths: files or folders of one checkout; those that do not exist are left out.
+    :param paths: files or folders of one checkout (relative to the current directory, or absolute); those that do
+        not exist are left out.
     :param message: the commit message.
     :param retries: how many times to retry while another git process holds the checkout's index lock.
     :param retry_delay: seconds between two tries.
     :return: ``None`` when committed, or when nothing changed; otherwise why not (git's message), for a warning:
         results are never lost by a failed commit, they stay in the working tree.
     """
-    existing = [str(path) for path in paths if Path(path).exists()]
+    # absolute: git -C reads relative paths from the checkout's folder, not from ours
+    existing = [str(Path(path).resolve()) for path in paths if Path(path).exists()]
     if not existing:  # git add / commit without paths would take everything staged
         return f"nothing to commit: {', '.join(str(path) for path in paths)} do not exist"
     first = Path(existing[0])
     checkout = str(first if first.is_dir() else first.parent)
-    commands = (
-        ["add", "--", *existing],
-        ["diff", "--cached", "--quiet", "--", *existing],  # exit status 0: nothing changed (e.g. a plot redrawn as it was)
-        ["commit", "-q", "-m", message, "--", *existing],
-    )
-    for step, arguments in enumerate(commands):
-        for attempt in range(retries + 1):
-            result = subprocess.run(["git", "-C", checkout, *arguments], capture_output=True, text=True)
-            output = (result.stderr or result.stdout).strip()
-            if result.returncode == 0 or _GIT_LOCK_MESSAGE not in output or attempt == retries:
-                break
+
+    def git(*arguments: str) -> tuple[int, str]:
+        attempt = 0
+        while True:
+            returncode, output = _run_git_to_the_end(["git", "-C", checkout, *arguments])
+            if returncode == 0 or _GIT_LOCK_MESSAGE not in output or attempt >= retries:
+                return returncode, output
+            attempt += 1
             time.sleep(retry_delay)
-        if step == 1:
-            if result.returncode == 0:
-                return None
-            continue
-        if result.returncode != 0:
-            return f"git {arguments[0]} failed: {output}"
-    return None
+
+    returncode, output = git("add", "--", *existing)
+    if returncode != 0:
+        return f"git add failed: {output}"
+    returncode, output = git("diff", "--cached", "--quiet", "--", *existing)
+    if returncode == 0:  # nothing changed (e.g. a plot redrawn as it was)
+        return None
+    if returncode != 1:  # 1: there are changes; anything else is an error
+        return f"git diff failed: {output}"
+    returncode, output = git("commit", "-q", "-m", message, "--", *existing)
+    return None if returncode == 0 else f"git commit failed: {output}"
+
+
+def _run_git_to_the_end(command: list[str]) -> tuple[int, str]:
+    """
+    Run a git command and let it finish even when this process is interrupted (Ctrl-C, or SIGTERM turned into
+    KeyboardInterrupt): a git killed in the middle leaves ``.git/index.lock`` behind, and every later commit in the
+    checkout fails on it. Its own session keeps a terminal's Ctrl-C away from it.
+    """
+    process = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
+    try:
+        stdout, stderr = process.communicate()
+    except KeyboardInterrupt:
+        process.communicate()
+        raise
+    return process.returncode, (stderr or stdout).strip()
