@@ -94,20 +94,6 @@ scale:                            # Table 1 (examples/scale.py): seed 0's final 
     n_episodes: 10
     ev_steps: 200
     respawn: true
-  - name: table1_8v8_k3
-    runs: [coolman_k3]
-    seed: 0
-    team_sizes: [8, 14, 20, 50, 100, 1000]
-    n_episodes: 10
-    ev_steps: 200
-    respawn: true
-  - name: table1_8v8_k4
-    runs: [coolman_k4]
-    seed: 0
-    team_sizes: [8, 14, 20, 50, 100, 1000]
-    n_episodes: 10
-    ev_steps: 200
-    respawn: true
   # the paper's own layout: the training map kept (12 x 12 for 8 v 8), team sizes that do not fit skipped
   - name: table1_8v8_k2_fixed_map
     runs: [coolman]
@@ -130,6 +116,22 @@ scale:                            # Table 1 (examples/scale.py): seed 0's final 
     seed: 0
     team_sizes: [8, 14, 20, 50, 100]
     map_mode: fixed
+    n_episodes: 10
+    ev_steps: 200
+    respawn: true
+  # K = 3 and 4 on maps that grow with the team, after their fixed-map rows: the 1000 v 1000 deployment takes most
+  # of an hour of a core on a CPU without native bfloat16, and the cheap rows should not wait for it
+  - name: table1_8v8_k3
+    runs: [coolman_k3]
+    seed: 0
+    team_sizes: [8, 14, 20, 50, 100, 1000]
+    n_episodes: 10
+    ev_steps: 200
+    respawn: true
+  - name: table1_8v8_k4
+    runs: [coolman_k4]
+    seed: 0
+    team_sizes: [8, 14, 20, 50, 100, 1000]
     n_episodes: 10
     ev_steps: 200
     respawn: true
