@@ -16,7 +16,7 @@ The campaign file (``examples/campaigns/paper.yml`` is the paper's, ``smoke.yml`
   ``conf`` (a ``-conf`` hyperparameter file; a missing one skips the entry with ``conf_hint`` as the reason, e.g. a
   tuned preset not written yet), ``hyperparams`` and ``env_kwargs`` (overrides, as ``--hyperparams`` /
   ``--env-kwargs``), ``eval_freq``, ``eval_episodes``, ``save_freq`` (train.py's), ``evaluate`` (default true),
-  ``label`` (the name in tables and plots);
+  ``label`` (the name in tables and plots), ``threads`` (torch threads of its training, default 1);
 - ``evaluation``: how every final model is evaluated (``examples/evaluate.py``): ``n_episodes`` (50), ``n_envs``,
   ``seed``, ``both_protocols`` (true: with respawn and without), ``model`` (``final`` or ``best``), greedy always;
 - ``scale``: deployments of chosen models to other team sizes (``examples/scale.py``): ``name``, ``runs`` (entry
@@ -47,8 +47,12 @@ drawn from the results folders of every finished run, wherever it trained; a dep
 every team size is done, and one whose runs finished elsewhere needs their model zips copied into the runs folder.
 To train a finished run again, move its results folder (and its run folder) away.
 
-Running: at most ``--parallel`` (default 2) children at a time, ``examples/train.py --num-threads 1`` each (one torch
-thread per training, measured best when trainings share the machine). A run folder with a model and no ``done.json``
+Running: ``--parallel`` (default 2) is the cores the runner fills: each training takes its entry's ``threads``
+(default 1: ``examples/train.py --num-threads 1``, one torch thread per training, measured best when trainings share
+the machine), each evaluation and deployment one, and a training that asks for more threads than ``--parallel`` runs
+alone. ``threads: 2`` suits a run too long for a sitting on one core, such as the 14 v 14 model's 4M agent-steps
+(CoolmanPPO trains 1.71x faster on two threads than on one on the AVX2 CPU:
+``benchmarks/results/bench_train_no_native_bf16.md``). A run folder with a model and no ``done.json``
 is continued with ``train.py --resume`` (SIGTERM'd runs save a checkpoint; a ``kill -9`` leaves the latest
 checkpoint; off-policy runs, DQN and DGN, are started with ``--save-replay-buffer`` so that their checkpoints carry
 the replay buffer and a resumed run continues with it); one without a readable model (killed before its first save)
@@ -83,14 +87,15 @@ REPO_ROOT = EXAMPLES.parent
 
 TOP_KEYS = ("name", "description", "defaults", "runs", "evaluation", "scale", "plots")
 RUN_KEYS = ("name", "label", "algo", "env", "seeds", "n_timesteps", "conf", "conf_hint", "hyperparams", "env_kwargs",
-            "eval_freq", "eval_episodes", "save_freq", "evaluate")
+            "eval_freq", "eval_episodes", "save_freq", "evaluate", "threads")
 EVALUATION_KEYS = ("n_episodes", "n_envs", "seed", "both_protocols", "model")
 SCALE_KEYS = ("name", "runs", "seed", "team_sizes", "n_episodes", "n_envs", "map_mode", "ev_steps", "env", "env_kwargs",
               "respawn")
 PLOT_KEYS = ("name", "runs", "source", "x_axis", "window", "title")
 #: train.py's defaults for the keys an entry may leave out.
 RUN_DEFAULTS = dict(env="battle-8v8", seeds=[0], n_timesteps=None, conf=None, conf_hint=None, hyperparams={},
-                    env_kwargs={}, eval_freq=50_000, eval_episodes=5, save_freq=100_000, evaluate=True, label=None)
+                    env_kwargs={}, eval_freq=50_000, eval_episodes=5, save_freq=100_000, evaluate=True, label=None,
+                    threads=1)
 EVALUATION_DEFAULTS = dict(n_episodes=50, n_envs=5, seed=2026, both_protocols=True, model="final")
 #: Metrics aggregated over seeds (columns of examples/evaluate.py's CSV).
 SUMMARY_METRICS = ("mean_reward", "hits", "expired", "kd_ratio", "win_rate", "survivors",
@@ -126,6 +131,7 @@ class RunSpec:
     eval_episodes: int
     save_freq: int
     evaluate: bool
+    threads: int = 1
 
     @property
     def run_id(self) -> str:
@@ -186,6 +192,7 @@ def _check_run_entry(entry: dict[str, Any], where: str, fail: Callable[[str], No
     for key in ("eval_freq", "save_freq"):
         entry[key] = _positive_int(entry[key], f"{where}: {key}", fail, allow_zero=True)
     entry["eval_episodes"] = _positive_int(entry["eval_episodes"], f"{where}: eval_episodes", fail)
+    entry["threads"] = _positive_int(entry["threads"], f"{where}: threads", fail)
     for key in ("hyperparams", "env_kwargs"):
         if not isinstance(entry[key], dict):
             fail(f"{where}: {key} must be a mapping, got {entry[key]!r}")
@@ -244,7 +251,7 @@ def load_campaign(path: Any) -> Campaign:
                 n_timesteps=entry["n_timesteps"], conf=conf, conf_hint=entry["conf_hint"],
                 hyperparams=dict(entry["hyperparams"]), env_kwargs=dict(entry["env_kwargs"]),
                 eval_freq=entry["eval_freq"], eval_episodes=entry["eval_episodes"], save_freq=entry["save_freq"],
-                evaluate=bool(entry["evaluate"]),
+                evaluate=bool(entry["evaluate"]), threads=entry["threads"],
             ))
     evaluation = data.get("evaluation") or {}
     _check_keys(evaluation, EVALUATION_KEYS, "evaluation", fail)
@@ -482,7 +489,7 @@ def train_command(spec: RunSpec, run_dir: Path, python: str, resume: Optional[Pa
         command += ["--save-replay-buffer"]
     if spec.n_timesteps is not None:
         command += ["-n", str(spec.n_timesteps)]
-    return [*command, "--num-threads", "1", "--no-progress"]
+    return [*command, "--num-threads", str(spec.threads), "--no-progress"]
 
 
 def model_path(spec: RunSpec, run_dir: Path, which: str = "final") -> Path:
@@ -568,6 +575,7 @@ def copy_results(spec: RunSpec, run_dir: Path, results_dir: Path) -> Path:
                n_timesteps=spec.n_timesteps, agent_steps=zoo.model_steps(final) if final.is_file() else None,
                train_wall_seconds=round(sum(segment["seconds"] for segment in state.get("segments", [])), 1),
                train_segments=len(state.get("segments", [])), evaluate_wall_seconds=state.get("evaluate_seconds"),
+               train_threads=spec.threads,  # the wall time's context: torch threads of the training
                # commit: the code the last training segment ran (the checkout's commit now when no segment says)
                commit=train_commits[-1] if train_commits else git_commit_hash(), train_commits=train_commits,
                evaluate_commit=state.get("evaluate_commit"),
@@ -795,7 +803,8 @@ class Runner:
                     shutil.rmtree(job.folder / job.spec.algo, ignore_errors=True)
                 command, log_name = train_command(job.spec, job.folder, self.python, resume), "train.log"
             self.log(f"[{job.key}] {job.phase}: {' '.join(command[1:3])} ... (log: {job.folder / log_name})")
-            env = {**os.environ, "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
+            threads = str(job.spec.threads if job.spec is not None and log_name == "train.log" else 1)
+            env = {**os.environ, "OMP_NUM_THREADS": threads, "MKL_NUM_THREADS": threads}
             with open(job.folder / log_name, "a") as log_file:
                 log_file.write(f"\n$ {' '.join(command)}\n")
                 log_file.flush()
@@ -926,11 +935,22 @@ class Runner:
                                 phases=["scale", "finish"], scale=scale))
         return jobs
 
+    @staticmethod
+    def _threads(job: Job) -> int:
+        """The cores a job takes: its training's ``threads`` (evaluations and deployments run on one)."""
+        return job.spec.threads if job.spec is not None else 1
+
+    def _has_room(self, job: Job) -> bool:
+        """Whether ``job`` fits beside the active ones in ``parallel`` cores (one that needs more runs alone)."""
+        busy = sum(self._threads(active) for active in self.active)
+        return not self.active or busy + self._threads(job) <= self.parallel
+
     def _pool(self, jobs: list[Job]) -> None:
-        """Run jobs, at most ``parallel`` children at a time, until all are done or a signal stops the runner."""
+        """Run jobs, at most ``parallel`` cores' worth at a time (see :meth:`_has_room`), until all are done or a
+        signal stops the runner."""
         pending = list(jobs)
         while pending or self.active:
-            while pending and len(self.active) < self.parallel and self.stopping is None:
+            while pending and self._has_room(pending[0]) and self.stopping is None:
                 job = pending.pop(0)
                 if job.spec is not None:
                     # again: another runner may have taken it
@@ -1034,7 +1054,9 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--runs-dir", default=None, help="run folders (default: ~/coolman_runs/<campaign name>)")
     parser.add_argument("--results-dir", default=None,
                         help="small outputs, summaries, plots (default: docs/results/campaign/<campaign name> in the repo)")
-    parser.add_argument("--parallel", type=int, default=2, help="children at a time (default: 2, one thread each)")
+    parser.add_argument("--parallel", type=int, default=2,
+                        help="cores to fill: trainings take their entry's threads (default 1), evaluations and "
+                             "deployments one (default: 2)")
     parser.add_argument("--only", nargs="+", default=None, help="work on these entries only (names of runs entries)")
     parser.add_argument("--seeds", nargs="+", type=int, default=None,
                         help="work on these seeds only (e.g. --seeds 0: every entry's first seed before the others)")

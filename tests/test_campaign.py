@@ -72,6 +72,7 @@ BASE = "name: c\nruns:\n"
         (BASE + "  - {name: a, algo: ppo, seeds: []}\n", r"runs\[0\] \(a\): seeds must be a non-empty list"),
         (BASE + "  - {name: a, algo: ppo, seeds: [1, 1]}\n", r"runs\[0\] \(a\): seeds \[1, 1\] repeat a seed"),
         (BASE + "  - {name: a, algo: ppo, n_timesteps: -5}\n", r"runs\[0\] \(a\): n_timesteps must be a positive integer"),
+        (BASE + "  - {name: a, algo: ppo, threads: 0}\n", r"runs\[0\] \(a\): threads must be a positive integer"),
         (BASE + "  - {name: a, algo: ppo}\n  - {name: a, algo: dqn}\n", r"runs\[1\] \(a\): the name 'a' is used twice"),
         ("name: c\nrunz: []\n", r"the campaign: unknown key 'runz'"),
         ("name: c\nruns: []\n", r"runs must be a non-empty list"),
@@ -121,6 +122,39 @@ def test_shipped_campaign_files_are_valid():
         assert ("--save-replay-buffer" in command) == (spec.algo in ("dgn", "dqn")), spec.run_id
         resumed = campaign.train_command(spec, Path("/runs") / spec.run_id, sys.executable, resume=Path("/runs/x"))
         assert ("--save-replay-buffer" in resumed) == (spec.algo in ("dgn", "dqn")), spec.run_id
+
+
+def test_threads_of_an_entry_count_against_the_cores_the_runner_fills(tmp_path):
+    """An entry's ``threads`` reach its training (torch and OpenMP threads) and take that many of ``--parallel``'s
+    cores; evaluations and deployments take one; a training asking for more than ``--parallel`` runs alone."""
+    path = tmp_path / "threads.yml"
+    path.write_text(BASE + "  - {name: wide, algo: coolman_ppo, threads: 2}\n  - {name: narrow, algo: ppo}\n"
+                    "scale:\n  - {name: s, runs: [wide], team_sizes: [8]}\n")
+    loaded = campaign.load_campaign(path)
+    wide, narrow = loaded.runs
+    assert (wide.threads, narrow.threads) == (2, 1)
+    command = campaign.train_command(wide, tmp_path / "wide_s0", sys.executable)
+    assert command[command.index("--num-threads") + 1] == "2"
+    resumed = campaign.train_command(wide, tmp_path / "wide_s0", sys.executable, resume=tmp_path / "x")
+    assert resumed[resumed.index("--num-threads") + 1] == "2"
+
+    runner = campaign.Runner(loaded, tmp_path / "runs", tmp_path / "results", parallel=2, log=lambda line: None)
+    job = {spec.entry: campaign.Job(key=spec.run_id, folder=tmp_path / spec.run_id, phases=[], spec=spec)
+           for spec in loaded.runs}
+    scale = campaign.Job(key="scale s", folder=tmp_path / "_scale_s", phases=[], scale=loaded.scale[0])
+    assert runner._has_room(job["wide"])  # nothing running: it starts
+    runner.active = [job["wide"]]
+    assert not runner._has_room(job["narrow"]) and not runner._has_room(scale)  # both cores are taken
+    runner.active = [job["narrow"]]
+    assert not runner._has_room(job["wide"]) and runner._has_room(scale)
+    runner.parallel = 1
+    runner.active = []
+    assert runner._has_room(job["wide"])  # more threads than cores: alone
+    runner.active = [scale]
+    assert not runner._has_room(job["narrow"])
+
+    paper = campaign.load_campaign(EXAMPLES / "campaigns" / "paper.yml")
+    assert {spec.entry: spec.threads for spec in paper.runs}["coolman_14v14_k4"] == 2
 
 
 # ------------------------------------------------------------------------------------------------------- the plan
@@ -329,7 +363,7 @@ def test_run_then_skip_then_resume_an_interrupted_run(tmp_path):
     with open(results / "coolman_s0" / "evaluation.csv") as file:
         assert sorted(line.split(",")[5] for line in file.readlines()[1:]) == ["False", "True"]  # both protocols
     run = json.loads((results / "coolman_s0" / "run.json").read_text())
-    assert run["agent_steps"] >= 96 and run["train_wall_seconds"] > 0 and run["seed"] == 0
+    assert run["agent_steps"] >= 96 and run["train_wall_seconds"] > 0 and run["seed"] == 0 and run["train_threads"] == 1
     # the code it ran: the checkout's commit when each child started (this checkout's HEAD throughout the test)
     head = campaign.git_commit_hash()
     assert run["commit"] == head and run["train_commits"] == ([head] if head else []) and run["evaluate_commit"] == head

@@ -83,6 +83,8 @@ runs:
     algo: coolman_ppo
     env: battle-14v14
     n_timesteps: 4000000          # the preset's budget: about 570 battles of 500 steps x 14 agents
+    threads: 2                    # both cores, alone: at 8 v 8's bench_train rates (AVX2) 4M agent-steps take 2.6 h on one
+                                  # thread (433/s), 1.5 h on two (741/s)
 
 scale:                            # Table 1 (examples/scale.py): seed 0's final models, with respawn (the training setting)
   # one entry per model and map rule, so that each deployment runs as soon as its training is done; maps grow with
