@@ -48,7 +48,7 @@ from sb3_coolman.tuning.storage import (
     snapshot_database,
     sqlite_url,
 )
-from sb3_coolman.tuning.study import check_study_settings
+from sb3_coolman.tuning.study import _sampler_seed, check_study_settings, make_sampler
 
 REPO_ROOT = Path(__file__).resolve().parent.parent
 TUNE = REPO_ROOT / "tuning" / "tune.py"
@@ -383,13 +383,30 @@ def test_cli_two_workers_share_the_embedded_study(tmp_path):
     barrier.mkdir()
     args = [*_cheap_cli_args(tmp_path, n_trials=10, study_name="shared"), "--max-total-trials", "4"]
     env = {"CHEAP_TRIAL_SECONDS": "0.4", "CHEAP_BARRIER_DIR": str(barrier), "CHEAP_BARRIER_COUNT": "2"}
-    workers = [_run_cli(args, env) for _ in range(2)]
+    workers = [_run_cli([*args, "--worker-index", str(index)], env) for index in range(2)]
     outputs = [worker.communicate(timeout=120)[0] for worker in workers]
     for worker, output in zip(workers, outputs):
         assert worker.returncode == 0, output
     study = optuna.load_study(study_name="shared", storage=sqlite_url(tmp_path / "tuning" / "shared" / "study.db"))
     assert 4 <= n_finished(study) <= 5 and set(states(study)) <= {TrialState.COMPLETE, TrialState.PRUNED}
     assert {trial.user_attrs["worker_pid"] for trial in study.trials} == {worker.pid for worker in workers}
+
+
+def test_workers_started_together_sample_different_points_by_their_index():
+    """Workers that load one study at the same moment see the same trials, so with the same seed they would sample
+    the same startup points: their indices keep them apart, and one worker alone stays reproducible."""
+
+    def first_point(worker_index, n_existing=2):
+        seed = _sampler_seed(0, n_existing, False, "f" * 32, worker_index)
+        study = optuna.create_study(direction="maximize", sampler=make_sampler("tpe", seed, n_startup_trials=5))
+        return seed, sample_coolman_params(study.ask())
+
+    (seed_0, point_0), (seed_1, point_1) = first_point(0), first_point(1)
+    assert seed_0 != seed_1 and point_0 != point_1
+    assert first_point(0) == (seed_0, point_0)  # the same worker again: the same point
+    assert first_point(0, n_existing=3)[1] != point_0  # a resumed study does not replay its startup points
+    with pytest.raises(ValueError, match="worker_index must be non-negative"):
+        StudyConfig(study_name="x", run_folder="unused", n_trials=1, worker_index=-1)
 
 
 def _load_tune_module():

@@ -76,6 +76,9 @@ def build_parser() -> argparse.ArgumentParser:
                              "folder without study.db starts from that copy, so a new machine continues the study")
     parser.add_argument("--git-commit", action="store_true",
                         help="git-commit the --results-dir folder each time it is written (nothing else staged)")
+    parser.add_argument("--worker-index", type=int, default=0,
+                        help="this worker's index (0, 1, ...) when several workers start together on one embedded "
+                             "study: mixed into the sampler's seed so that they do not sample the same points")
     parser.add_argument("--sampler", choices=("tpe", "random"), default="tpe", help="sampler (default: tpe)")
     parser.add_argument("--pruner", choices=("median", "none"), default="median", help="pruner (default: median)")
     parser.add_argument("--n-startup-trials", type=int, default=5,
@@ -207,6 +210,7 @@ def main(argv: Optional[list[str]] = None) -> int:
         poll_interval=args.poll_interval,
         results_folder=None if args.results_dir is None else Path(args.results_dir) / study_name,
         git_commit=args.git_commit,
+        worker_index=args.worker_index,
     )
     trainer = load_callable(args.trainer) if args.trainer else None
     objective = CoolmanObjective(settings, trainer=trainer)

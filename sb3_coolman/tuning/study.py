@@ -101,6 +101,9 @@ class StudyConfig:
         from what was committed. ``None``: the run folder only.
     :param git_commit: commit ``results_folder`` each time it is written (``git commit -- <folder>``, nothing else
         staged is swept in).
+    :param worker_index: this worker's index among workers started together on one embedded study (0, 1, ...):
+        mixed into the sampler's seed, so that they do not sample the same points (with a shared ``storage`` a random
+        token is mixed in instead, since workers on several machines cannot be numbered).
     """
 
     study_name: str
@@ -120,6 +123,7 @@ class StudyConfig:
     poll_interval: Optional[float] = None
     results_folder: Optional[Union[str, Path]] = None
     git_commit: bool = False
+    worker_index: int = 0
 
     def __post_init__(self) -> None:
         self.run_folder = Path(self.run_folder)
@@ -140,6 +144,8 @@ class StudyConfig:
             raise ValueError(f"Unknown sampler {self.sampler!r}; choose one of {list(SAMPLERS)}.")
         if self.pruner not in PRUNERS:
             raise ValueError(f"Unknown pruner {self.pruner!r}; choose one of {list(PRUNERS)}.")
+        if self.worker_index < 0:
+            raise ValueError(f"worker_index must be non-negative, got {self.worker_index}.")
         if self.n_startup_trials < 0:
             raise ValueError(f"n_startup_trials must be non-negative, got {self.n_startup_trials}.")
 
@@ -226,15 +232,21 @@ def check_study_settings(study: optuna.Study, settings: ObjectiveSettings) -> No
         )
 
 
-def _sampler_seed(seed: Optional[int], n_existing_trials: int, shared: bool, token: str) -> Optional[int]:
+#: Sampler-seed distance between two numbered workers (a prime larger than any study's number of trials).
+WORKER_SEED_STRIDE = 104_729
+
+
+def _sampler_seed(
+    seed: Optional[int], n_existing_trials: int, shared: bool, token: str, worker_index: int = 0
+) -> Optional[int]:
     """
     The sampler's seed for this run: ``seed + n_existing_trials``, so that a resumed run does not replay the random
-    startup samples of the first run; for a study in a shared storage the worker's token is mixed in as well, because
-    workers started together see the same number of trials and would otherwise sample the same points.
+    startup samples of the first run; workers started together see the same number of trials and would otherwise
+    sample the same points, so the worker's index is mixed in, and for a study in a shared storage its token as well.
     """
     if seed is None:
         return None
-    value = int(seed) + int(n_existing_trials)
+    value = int(seed) + int(n_existing_trials) + WORKER_SEED_STRIDE * int(worker_index)
     if shared:
         value += int(token[:8], 16)
     return value % (2**32)
@@ -311,7 +323,8 @@ def run_study(
     host = socket.gethostname()
     study.sampler = make_sampler(
         config.sampler,
-        _sampler_seed(settings.seed, len(study.get_trials(deepcopy=False)), config.storage is not None, token),
+        _sampler_seed(settings.seed, len(study.get_trials(deepcopy=False)), config.storage is not None, token,
+                      config.worker_index),
         config.n_startup_trials,
     )
     current_trial: dict[str, Optional[int]] = {"number": None}
