@@ -23,9 +23,19 @@ The campaign file (``examples/campaigns/paper.yml`` is the paper's, ``smoke.yml`
   names), ``seed`` (which seed's model), ``team_sizes``, ``n_episodes``, ``n_envs``, ``map_mode``, ``ev_steps``,
   ``env``, ``env_kwargs``, ``respawn`` (default false: dead units stay dead); run once all their runs are done;
 - ``plots``: learning curves (``examples/plot_curves.py``): ``name``, ``runs`` (entry names, all seeds), ``source``
-  (``monitor`` or ``eval``), ``x_axis``, ``window``, ``title``.
+  (``monitor`` or ``eval``), ``x_axis``, ``window``, ``title``;
+- ``tuning``: one Optuna study (``tuning/tune.py``) whose best trial becomes a preset file: ``name`` (the study's),
+  ``max_total_trials``, ``n_timesteps`` (per trial), ``writes`` (the preset file, e.g. the ``conf`` of a ``runs``
+  entry), ``workers`` (2), ``env``, ``n_evaluations``, ``eval_episodes``, ``search_space``, ``seed``,
+  ``hyperparams``, ``env_kwargs`` (tune.py's ``-params`` / ``--env-kwargs``), ``trainer`` (tune.py's
+  ``--trainer``). Its workers (``--worker-index`` 0, 1, ...) run first in the pool, beside trainings; the study
+  lives in ``<runs dir>/tuning/<name>/`` and, after every trial, in ``<results dir>/tuning/<name>/`` (summary and
+  a copy of ``study.db``; committed with ``--git-commit``), from which a new machine continues it. Once it holds
+  ``max_total_trials`` finished trials its ``best_hyperparams.yml`` is copied to ``writes`` (committed), and the
+  runs that were skipped for that missing file are trained in the same invocation. A ``writes`` file that exists
+  means done; ``--only <name>`` selects the study.
 
-Relative paths (``conf``) are read from the repository root. A bad file ends with one line naming the file and the
+Relative paths (``conf``, ``writes``) are read from the repository root. A bad file ends with one line naming the file and the
 entry (unknown key, unknown algorithm or env id, bad seeds, duplicate names).
 
 Where things go:
@@ -85,13 +95,18 @@ from sb3_coolman import zoo
 EXAMPLES = Path(__file__).resolve().parent
 REPO_ROOT = EXAMPLES.parent
 
-TOP_KEYS = ("name", "description", "defaults", "runs", "evaluation", "scale", "plots")
+TOP_KEYS = ("name", "description", "defaults", "runs", "evaluation", "scale", "plots", "tuning")
 RUN_KEYS = ("name", "label", "algo", "env", "seeds", "n_timesteps", "conf", "conf_hint", "hyperparams", "env_kwargs",
             "eval_freq", "eval_episodes", "save_freq", "evaluate", "threads")
 EVALUATION_KEYS = ("n_episodes", "n_envs", "seed", "both_protocols", "model")
 SCALE_KEYS = ("name", "runs", "seed", "team_sizes", "n_episodes", "n_envs", "map_mode", "ev_steps", "env", "env_kwargs",
               "respawn")
 PLOT_KEYS = ("name", "runs", "source", "x_axis", "window", "title")
+TUNING_KEYS = ("name", "env", "workers", "max_total_trials", "n_timesteps", "n_evaluations", "eval_episodes",
+               "search_space", "seed", "writes", "hyperparams", "env_kwargs", "trainer")
+TUNING_DEFAULTS = dict(env="battle-8v8", workers=2, n_evaluations=4, eval_episodes=5, search_space="core", seed=0,
+                       hyperparams={}, env_kwargs={}, trainer=None)
+TUNE = REPO_ROOT / "tuning" / "tune.py"
 #: train.py's defaults for the keys an entry may leave out.
 RUN_DEFAULTS = dict(env="battle-8v8", seeds=[0], n_timesteps=None, conf=None, conf_hint=None, hyperparams={},
                     env_kwargs={}, eval_freq=50_000, eval_episodes=5, save_freq=100_000, evaluate=True, label=None,
@@ -149,6 +164,7 @@ class Campaign:
     scale: list[dict[str, Any]] = field(default_factory=list)
     plots: list[dict[str, Any]] = field(default_factory=list)
     description: str = ""
+    tuning: Optional[dict[str, Any]] = None
 
     def entry_runs(self, entry: str) -> list[RunSpec]:
         """:param entry: an entry name. :return: its runs (one per seed)."""
@@ -263,7 +279,31 @@ def load_campaign(path: Any) -> Campaign:
     campaign = Campaign(name=name, path=path, runs=runs, evaluation=evaluation, description=data.get("description", ""))
     campaign.scale = _check_jobs(data.get("scale") or [], "scale", SCALE_KEYS, campaign, fail)
     campaign.plots = _check_jobs(data.get("plots") or [], "plots", PLOT_KEYS, campaign, fail)
+    if data.get("tuning") is not None:
+        campaign.tuning = _check_tuning(data["tuning"], fail)
     return campaign
+
+
+def _check_tuning(raw: Any, fail: Callable[[str], None]) -> dict[str, Any]:
+    """The ``tuning`` section with its defaults filled in and its values checked."""
+    _check_keys(raw, TUNING_KEYS, "tuning", fail)
+    tuning = {**TUNING_DEFAULTS, **raw}
+    for key in ("name", "max_total_trials", "n_timesteps", "writes"):
+        if tuning.get(key) is None:
+            fail(f"tuning: needs {key} (known keys: {', '.join(TUNING_KEYS)})")
+    if not isinstance(tuning["name"], str) or not NAME_PATTERN.match(tuning["name"]):
+        fail(f"tuning: name must be a word of letters, digits, '_', '-', '.', got {tuning['name']!r}")
+    for key in ("workers", "max_total_trials", "n_timesteps", "n_evaluations", "eval_episodes"):
+        tuning[key] = _positive_int(tuning[key], f"tuning: {key}", fail)
+    tuning["seed"] = _positive_int(tuning["seed"], "tuning: seed", fail, allow_zero=True)
+    if tuning["env"] not in zoo.ENV_IDS:
+        fail(f"tuning: unknown battle env id {tuning['env']!r}; choose one of {sorted(zoo.ENV_IDS)}")
+    for key in ("hyperparams", "env_kwargs"):
+        if not isinstance(tuning[key], dict):
+            fail(f"tuning: {key} must be a mapping, got {tuning[key]!r}")
+    writes = Path(tuning["writes"])
+    tuning["writes"] = writes if writes.is_absolute() else REPO_ROOT / writes
+    return tuning
 
 
 def _check_jobs(jobs: Any, section: str, known: tuple[str, ...], campaign: Campaign,
@@ -539,6 +579,62 @@ def scale_command(job: dict[str, Any], campaign: Campaign, runs_dir: Path, resul
     return command
 
 
+def tuning_command(tuning: dict[str, Any], worker_index: int, runs_dir: Path, results_dir: Path, python: str,
+                   git_commit: bool) -> list[str]:
+    """:return: the tuning/tune.py command of one worker of the ``tuning`` section (every worker runs the same study)."""
+    command = [python, str(TUNE), "--env", tuning["env"], "--study-name", tuning["name"],
+               # the study-wide cap decides; a worker stops when the study holds that many trials
+               "--n-trials", str(tuning["max_total_trials"]), "--max-total-trials", str(tuning["max_total_trials"]),
+               "-n", str(tuning["n_timesteps"]), "--n-evaluations", str(tuning["n_evaluations"]),
+               "--eval-episodes", str(tuning["eval_episodes"]), "--search-space", tuning["search_space"],
+               "--seed", str(tuning["seed"]), "--worker-index", str(worker_index), "--num-threads", "1",
+               "-f", str(runs_dir), "--results-dir", str(results_dir / "tuning")]
+    if tuning["hyperparams"]:
+        command += ["-params", *(f"{key}:{format_value(value)}" for key, value in tuning["hyperparams"].items())]
+    if tuning["env_kwargs"]:
+        command += ["--env-kwargs", *(f"{key}:{format_value(value)}" for key, value in tuning["env_kwargs"].items())]
+    if tuning["trainer"]:
+        command += ["--trainer", str(tuning["trainer"])]
+    if git_commit:
+        command.append("--git-commit")
+    return command
+
+
+def tuning_results(tuning: dict[str, Any], results_dir: Path) -> Path:
+    """:return: the study's folder in the results (tune.py's ``--results-dir``: summary and a copy of study.db)."""
+    return results_dir / "tuning" / tuning["name"]
+
+
+def tuning_progress(tuning: dict[str, Any], results_dir: Path) -> int:
+    """:return: the finished (complete or pruned) trials of the study in its results copy (0 without one)."""
+    from sb3_coolman.tuning.storage import embedded_storage_path, finished_trials
+
+    copy = embedded_storage_path(tuning_results(tuning, results_dir))
+    return len(finished_trials(copy, tuning["name"])) if copy.is_file() else 0
+
+
+def write_tuned_preset(tuning: dict[str, Any], results_dir: Path) -> Optional[str]:
+    """
+    Write the study's best trial (its ``best_hyperparams.yml``) as the preset file ``writes``, once the study holds
+    ``max_total_trials`` finished trials.
+
+    :return: ``None`` when written, else why not.
+    """
+    n_finished = tuning_progress(tuning, results_dir)
+    if n_finished < tuning["max_total_trials"]:
+        return f"the study holds {n_finished} of its {tuning['max_total_trials']} finished trials"
+    best = tuning_results(tuning, results_dir) / "best_hyperparams.yml"
+    if not best.is_file():
+        return f"{best} is missing (no complete trial?)"
+    source = best.relative_to(REPO_ROOT) if best.is_relative_to(REPO_ROOT) else best
+    header = (f"# The tuned preset: the best trial of the campaign's Optuna study {tuning['name']!r} ({n_finished} "
+              f"finished trials of\n# {tuning['n_timesteps']} agent-steps each), copied from {source} by "
+              "examples/campaign.py.\n")
+    tuning["writes"].parent.mkdir(parents=True, exist_ok=True)
+    tuning["writes"].write_text(header + best.read_text())
+    return None
+
+
 # ---------------------------------------------------------------------------------------------------------- results
 
 
@@ -703,6 +799,8 @@ class Job:
     phases: list[str]
     spec: Optional[RunSpec] = None
     scale: Optional[dict[str, Any]] = None
+    #: a worker of the ``tuning`` section: its index
+    tuning_worker: Optional[int] = None
     process: Optional[subprocess.Popen] = None
     phase: str = ""
     started: float = 0.0
@@ -760,6 +858,14 @@ class Runner:
                 self.log(f"         $ {' '.join(train_command(spec, run_dir, self.python))}")
             elif status == "resume":
                 self.log(f"         $ {' '.join(train_command(spec, run_dir, self.python, train_folder(spec, run_dir)))}")
+        if self._tuning_selected():
+            tuning = self.campaign.tuning
+            state = ("done: " + str(tuning["writes"]) + " exists" if tuning["writes"].is_file() else
+                     f"{tuning_progress(tuning, self.results_dir)} of {tuning['max_total_trials']} trials finished")
+            self.log(f"tuning   {tuning['name']}: {tuning['workers']} workers, {state}")
+            if not tuning["writes"].is_file():
+                command = tuning_command(tuning, 0, self.runs_dir, self.results_dir, self.python, self.git_commit)
+                self.log(f"         $ {' '.join(command)}")
         for job in self.campaign.scale:
             if not self._scale_selected(job):
                 continue
@@ -791,7 +897,10 @@ class Runner:
             if job.phase == "finish":
                 self._finish(job)
                 continue
-            if job.scale is not None:
+            if job.tuning_worker is not None:
+                command, log_name = tuning_command(self.campaign.tuning, job.tuning_worker, self.runs_dir,
+                                                   self.results_dir, self.python, self.git_commit), "tune.log"
+            elif job.scale is not None:
                 command, log_name = scale_command(job.scale, self.campaign, self.runs_dir, self.results_dir,
                                                   self.python), "scale.log"
             elif job.phase == "evaluate":
@@ -837,13 +946,28 @@ class Runner:
             self.log(f"[{job.key}] {job.phase} stopped by {self.stopping} (exit {returncode}) after {seconds:.0f} s: "
                      "resumed at the next invocation")
         else:
-            log_name = "scale.log" if job.scale is not None else ("evaluate.log" if job.phase == "evaluate" else "train.log")
+            log_name = ("tune.log" if job.tuning_worker is not None else "scale.log" if job.scale is not None
+                        else "evaluate.log" if job.phase == "evaluate" else "train.log")
             self.log(f"[{job.key}] {job.phase} FAILED (exit {returncode}) after {seconds:.0f} s; see "
                      f"{job.folder / log_name}")
             self.failed.append(job.key)
         return False
 
     def _finish(self, job: Job) -> None:
+        if job.tuning_worker is not None:
+            # every worker returns only once no trial of the study runs anywhere: the first to end at the cap writes
+            tuning = self.campaign.tuning
+            if tuning["writes"].is_file():
+                return
+            problem = write_tuned_preset(tuning, self.results_dir)
+            if problem is not None:
+                self.log(f"[{job.key}] ended; the tuned preset is not written: {problem}")
+                return
+            self.log(f"[{job.key}] study done: the tuned preset is {tuning['writes']}")
+            if self.git_commit:
+                self._commit([tuning["writes"], tuning_results(tuning, self.results_dir)],
+                             f"campaign {self.campaign.name}: the tuned preset, from study {tuning['name']}")
+            return
         if job.scale is not None:
             (job.folder / DONE).write_text(json.dumps({"finished": time.strftime("%Y-%m-%dT%H:%M:%S")}))
             outputs = [self.results_dir / f"scale_{job.scale['name']}.{suffix}" for suffix in ("csv", "png")]
@@ -911,6 +1035,40 @@ class Runner:
         return (self.only is None or bool(set(job["runs"]) & set(self.only))) and (
             self.seeds is None or job.get("seed", 0) in self.seeds
         )
+
+    def _tuning_selected(self) -> bool:
+        """Whether the campaign has a ``tuning`` section and ``--only`` leaves it in (its name, or no ``--only``)."""
+        return self.campaign.tuning is not None and (self.only is None or self.campaign.tuning["name"] in self.only)
+
+    def _tuning_jobs(self) -> list[Job]:
+        """The study's workers (none once its preset is written)."""
+        if not self._tuning_selected():
+            return []
+        tuning = self.campaign.tuning
+        if tuning["writes"].is_file():
+            self.log(f"[tuning {tuning['name']}] done: {tuning['writes']} exists (move it away to tune again)")
+            return []
+        folder = self.runs_dir / f"_tuning_{tuning['name']}"
+        return [Job(key=f"tuning {tuning['name']} worker {index}", folder=folder / f"worker_{index}",
+                    phases=["tune", "finish"], tuning_worker=index) for index in range(tuning["workers"])]
+
+    def _training_jobs(self, only_runs: Optional[set[str]] = None) -> tuple[list[Job], set[str]]:
+        """
+        :param only_runs: run ids to consider (``None``: every selected run, and those done or skipped are logged).
+        :return: the jobs of the runs that need work, and the ids of those skipped (a conf file not written yet).
+        """
+        jobs, skipped = [], set()
+        for spec, status, reason in self.plan():
+            if only_runs is not None and spec.run_id not in only_runs:
+                continue
+            if status in ("done", "skip", "locked"):
+                if only_runs is None:
+                    self.log(f"[{spec.run_id}] {status}: {reason}")
+                if status == "skip":
+                    skipped.add(spec.run_id)
+            else:
+                jobs.append(Job(key=spec.run_id, folder=self.runs_dir / spec.run_id, phases=[], spec=spec))
+        return jobs, skipped
 
     def _scale_jobs(self) -> list[Job]:
         jobs = []
@@ -1025,13 +1183,12 @@ class Runner:
         self.runs_dir.mkdir(parents=True, exist_ok=True)
         previous = {signum: signal.signal(signum, self._handle_signal) for signum in (signal.SIGINT, signal.SIGTERM)}
         try:
-            jobs = []
-            for spec, status, reason in self.plan():
-                if status in ("done", "skip", "locked"):
-                    self.log(f"[{spec.run_id}] {status}: {reason}")
-                else:
-                    jobs.append(Job(key=spec.run_id, folder=self.runs_dir / spec.run_id, phases=[], spec=spec))
-            self._pool(jobs)
+            # the study's workers first, beside the trainings that do not wait for it
+            training, skipped = self._training_jobs()
+            self._pool([*self._tuning_jobs(), *training])
+            if self.stopping is None and skipped:
+                # the runs skipped for a missing conf file: the tuned preset's, once the study above wrote it
+                self._pool(self._training_jobs(only_runs=skipped)[0])
             if self.stopping is None:
                 self._pool(self._scale_jobs())
         finally:
@@ -1057,7 +1214,8 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--parallel", type=int, default=2,
                         help="cores to fill: trainings take their entry's threads (default 1), evaluations and "
                              "deployments one (default: 2)")
-    parser.add_argument("--only", nargs="+", default=None, help="work on these entries only (names of runs entries)")
+    parser.add_argument("--only", nargs="+", default=None,
+                        help="work on these entries only (names of runs entries, or the tuning section's)")
     parser.add_argument("--seeds", nargs="+", type=int, default=None,
                         help="work on these seeds only (e.g. --seeds 0: every entry's first seed before the others)")
     parser.add_argument("--dry-run", action="store_true", help="print the plan (what would run, resume, skip) and exit")
@@ -1077,9 +1235,10 @@ def main(argv: Optional[list[str]] = None) -> int:
         parser.error("--parallel must be at least 1")
     campaign = load_campaign(args.campaign)
     if args.only is not None:
-        unknown = sorted(set(args.only) - {spec.entry for spec in campaign.runs})
+        known = {spec.entry for spec in campaign.runs} | ({campaign.tuning["name"]} if campaign.tuning else set())
+        unknown = sorted(set(args.only) - known)
         if unknown:
-            parser.error(f"--only {unknown}: not entries of {campaign.path} ({sorted({s.entry for s in campaign.runs})})")
+            parser.error(f"--only {unknown}: not entries of {campaign.path} ({sorted(known)})")
     runs_dir = Path(args.runs_dir).expanduser() if args.runs_dir else Path.home() / "coolman_runs" / campaign.name
     results_dir = Path(args.results_dir) if args.results_dir else REPO_ROOT / "docs" / "results" / "campaign" / campaign.name
     if args.seeds is not None:

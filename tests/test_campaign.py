@@ -15,8 +15,10 @@ import time
 from pathlib import Path
 
 import numpy as np
+import optuna
 import pytest
 import yaml
+from optuna.trial import TrialState
 from scipy import stats
 
 EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
@@ -84,6 +86,12 @@ BASE = "name: c\nruns:\n"
          r"scale\[0\] \(s\): respawn must be true or false, got 'yes please'"),
         (BASE + "  - {name: a, algo: ppo}\nevaluation: {n_episodes: 0}\n", r"evaluation: n_episodes must be a positive"),
         ("name: c\nruns: [\n", r"is not valid YAML"),
+        (BASE + "  - {name: a, algo: ppo}\ntuning: {name: t, max_total_trials: 3, n_timesteps: 100}\n",
+         r"tuning: needs writes \(known keys: name, env"),
+        (BASE + "  - {name: a, algo: ppo}\ntuning: {name: t, max_total_trials: 0, n_timesteps: 1, writes: x.yml}\n",
+         r"tuning: max_total_trials must be a positive integer"),
+        (BASE + "  - {name: a, algo: ppo}\ntuning: {name: t, max_total_trials: 3, n_timesteps: 1, writes: x.yml, "
+         "workerz: 2}\n", r"tuning: unknown key 'workerz'"),
     ],
 )
 def test_a_bad_campaign_file_names_the_file_and_the_entry(tmp_path, text, message):
@@ -115,6 +123,9 @@ def test_shipped_campaign_files_are_valid():
     if not tuned.conf.is_file():
         status, reason = campaign.run_status(tuned, Path("/nonexistent"))
         assert status == "skip" and "tuning/README.md" in reason
+    # the study writes the tuned entry's conf
+    assert paper.tuning["writes"] == tuned.conf and paper.tuning["max_total_trials"] >= 30
+    assert paper.tuning["n_timesteps"] >= 200_000 and paper.tuning["workers"] == 2
     campaign.load_campaign(EXAMPLES / "campaigns" / "smoke.yml")
     # off-policy runs carry their replay buffer through checkpoints (resumed in a later sitting with it)
     for spec in paper.runs:
@@ -155,6 +166,46 @@ def test_threads_of_an_entry_count_against_the_cores_the_runner_fills(tmp_path):
 
     paper = campaign.load_campaign(EXAMPLES / "campaigns" / "paper.yml")
     assert {spec.entry: spec.threads for spec in paper.runs}["coolman_14v14_k4"] == 2
+
+
+def test_tuning_section_runs_the_study_writes_the_preset_and_trains_the_runs_that_waited_for_it(tmp_path):
+    """The campaign's study: two tune.py workers (a cheap stand-in trainer) fill it up to its cap, its copy lands in
+    the results, its best trial becomes the preset file, and the entry that was skipped for that missing file trains
+    with it in the same invocation; the next invocation finds it all done."""
+    tuned_conf = tmp_path / "tuned.yml"
+    data = {
+        "name": "tiny",
+        "runs": [{"name": "tuned", "algo": "coolman_ppo", "conf": str(tuned_conf), "n_timesteps": 96, "eval_freq": 0,
+                  "save_freq": 0, "evaluate": False, "env_kwargs": {"opponent": "random", "max_cycles": 16},
+                  "hyperparams": TINY_PPO}],
+        "tuning": {"name": "study", "workers": 2, "max_total_trials": 3, "n_timesteps": 1024, "n_evaluations": 2,
+                   "eval_episodes": 1, "writes": str(tuned_conf),
+                   "trainer": f"{Path(__file__).with_name('test_tuning.py')}:cheap_trainer",
+                   "hyperparams": {"n_envs": 1, "n_steps": 16, "batch_size": 64}, "env_kwargs": {"opponent": "scripted"}},
+    }
+    path = tmp_path / "campaign.yml"
+    path.write_text(yaml.safe_dump(data))
+    plan = run_campaign(path, tmp_path, "--dry-run").stdout
+    assert "tuning   study: 2 workers, 0 of 3 trials finished" in plan and "skip     tuned_s0" in plan
+
+    result = run_campaign(path, tmp_path)
+    assert result.returncode == 0, result.stdout + result.stderr
+    assert "[tuning study worker 0] tune" in result.stdout and "[tuning study worker 1] tune" in result.stdout
+    copy = tmp_path / "results" / "tuning" / "study"
+    study = optuna.load_study(study_name="study", storage=f"sqlite:///{copy / 'study.db'}")
+    finished = [trial for trial in study.trials if trial.state in (TrialState.COMPLETE, TrialState.PRUNED)]
+    assert 3 <= len(finished) <= 4  # workers that start a trial at the same moment may pass the cap by one each
+    assert len({trial.user_attrs["worker_pid"] for trial in study.trials}) == 2
+    preset = tuned_conf.read_text()
+    assert preset.startswith("# The tuned preset: the best trial of the campaign's Optuna study 'study' (")
+    entry = yaml.safe_load(preset)["battle-8v8"]
+    assert f"k_neighbors={study.best_params['k_neighbors']}" in entry["policy_kwargs"].replace(" ", "")
+    # the entry that waited for the preset trained with it
+    config = yaml.safe_load((tmp_path / "results" / "tuned_s0" / "config.yml").read_text())
+    assert float(config["battle-8v8"]["clip_range"]) == pytest.approx(study.best_params["clip_range"])
+
+    again = run_campaign(path, tmp_path)
+    assert again.returncode == 0 and "[tuning study] done:" in again.stdout and "[tuned_s0] done" in again.stdout
 
 
 # ------------------------------------------------------------------------------------------------------- the plan

@@ -32,8 +32,8 @@ runs:
     algo: coolman_ppo
     conf: examples/hyperparams/coolman_ppo_tuned.yml
     conf_hint: >-
-      the tuned preset is written there from the Optuna study's best_hyperparams.yml (python tuning/tune.py ...,
-      see tuning/README.md); until then this entry is skipped
+      the tuned preset is written there by this campaign's tuning section, from its Optuna study's
+      best_hyperparams.yml once the study holds its 30 trials (see tuning/README.md); until then this entry is skipped
   - name: ppo
     label: PPO
     algo: ppo
@@ -85,6 +85,18 @@ runs:
     n_timesteps: 4000000          # the preset's budget: about 570 battles of 500 steps x 14 agents
     threads: 2                    # both cores, alone: at 8 v 8's bench_train rates (AVX2) 4M agent-steps take 2.6 h on one
                                   # thread (433/s), 1.5 h on two (741/s)
+
+tuning:                           # K, the clip range and the learning rate (tuning/tune.py), then the tuned preset
+  name: coolman_ppo-battle-8v8-core-200000   # tune.py's own name for this study
+  env: battle-8v8
+  workers: 2
+  max_total_trials: 30
+  n_timesteps: 200000             # per trial: a tenth of a campaign run
+  n_evaluations: 4                # reported to the median pruner
+  eval_episodes: 5
+  search_space: core
+  seed: 0
+  writes: examples/hyperparams/coolman_ppo_tuned.yml   # the coolman_tuned entry's conf
 
 scale:                            # Table 1 (examples/scale.py): seed 0's final models, with respawn (the training setting)
   # one entry per model and map rule, so that each deployment runs as soon as its training is done; maps grow with
