@@ -281,6 +281,8 @@ def load_campaign(path: Any) -> Campaign:
     campaign.plots = _check_jobs(data.get("plots") or [], "plots", PLOT_KEYS, campaign, fail)
     if data.get("tuning") is not None:
         campaign.tuning = _check_tuning(data["tuning"], fail)
+        if campaign.tuning["name"] in {spec.entry for spec in runs}:
+            fail(f"tuning: its name {campaign.tuning['name']!r} is also a runs entry's (--only could not tell them apart)")
     return campaign
 
 
@@ -298,6 +300,10 @@ def _check_tuning(raw: Any, fail: Callable[[str], None]) -> dict[str, Any]:
     tuning["seed"] = _positive_int(tuning["seed"], "tuning: seed", fail, allow_zero=True)
     if tuning["env"] not in zoo.ENV_IDS:
         fail(f"tuning: unknown battle env id {tuning['env']!r}; choose one of {sorted(zoo.ENV_IDS)}")
+    from sb3_coolman.tuning.samplers import SEARCH_SPACES
+
+    if tuning["search_space"] not in SEARCH_SPACES:
+        fail(f"tuning: unknown search_space {tuning['search_space']!r}; choose one of {sorted(SEARCH_SPACES)}")
     for key in ("hyperparams", "env_kwargs"):
         if not isinstance(tuning[key], dict):
             fail(f"tuning: {key} must be a mapping, got {tuning[key]!r}")
@@ -581,7 +587,15 @@ def scale_command(job: dict[str, Any], campaign: Campaign, runs_dir: Path, resul
 
 def tuning_command(tuning: dict[str, Any], worker_index: int, runs_dir: Path, results_dir: Path, python: str,
                    git_commit: bool) -> list[str]:
-    """:return: the tuning/tune.py command of one worker of the ``tuning`` section (every worker runs the same study)."""
+    """
+    :param tuning: the campaign's ``tuning`` section.
+    :param worker_index: the worker (0, 1, ...: its ``--worker-index``).
+    :param runs_dir: the runs folder (the study's run folder is ``<runs_dir>/tuning/<name>``).
+    :param results_dir: the results folder (the study's copy goes to ``<results_dir>/tuning/<name>``).
+    :param python: the interpreter.
+    :param git_commit: whether the worker commits the copy after every trial.
+    :return: the tuning/tune.py command of the worker (every worker runs the same study).
+    """
     command = [python, str(TUNE), "--env", tuning["env"], "--study-name", tuning["name"],
                # the study-wide cap decides; a worker stops when the study holds that many trials
                "--n-trials", str(tuning["max_total_trials"]), "--max-total-trials", str(tuning["max_total_trials"]),
@@ -601,12 +615,20 @@ def tuning_command(tuning: dict[str, Any], worker_index: int, runs_dir: Path, re
 
 
 def tuning_results(tuning: dict[str, Any], results_dir: Path) -> Path:
-    """:return: the study's folder in the results (tune.py's ``--results-dir``: summary and a copy of study.db)."""
+    """
+    :param tuning: the campaign's ``tuning`` section.
+    :param results_dir: the results folder.
+    :return: the study's folder in the results (tune.py's ``--results-dir``: summary and a copy of study.db).
+    """
     return results_dir / "tuning" / tuning["name"]
 
 
 def tuning_progress(tuning: dict[str, Any], results_dir: Path) -> int:
-    """:return: the finished (complete or pruned) trials of the study in its results copy (0 without one)."""
+    """
+    :param tuning: the campaign's ``tuning`` section.
+    :param results_dir: the results folder.
+    :return: the finished (complete or pruned) trials of the study in its results copy (0 without one).
+    """
     from sb3_coolman.tuning.storage import embedded_storage_path, finished_trials
 
     copy = embedded_storage_path(tuning_results(tuning, results_dir))
@@ -616,8 +638,11 @@ def tuning_progress(tuning: dict[str, Any], results_dir: Path) -> int:
 def write_tuned_preset(tuning: dict[str, Any], results_dir: Path) -> Optional[str]:
     """
     Write the study's best trial (its ``best_hyperparams.yml``) as the preset file ``writes``, once the study holds
-    ``max_total_trials`` finished trials.
+    ``max_total_trials`` finished trials. Written beside and renamed over, since a ``writes`` file that exists means
+    the study is done: a runner killed in the middle must not leave half a preset.
 
+    :param tuning: the campaign's ``tuning`` section.
+    :param results_dir: the results folder.
     :return: ``None`` when written, else why not.
     """
     n_finished = tuning_progress(tuning, results_dir)
@@ -628,10 +653,16 @@ def write_tuned_preset(tuning: dict[str, Any], results_dir: Path) -> Optional[st
         return f"{best} is missing (no complete trial?)"
     source = best.relative_to(REPO_ROOT) if best.is_relative_to(REPO_ROOT) else best
     header = (f"# The tuned preset: the best trial of the campaign's Optuna study {tuning['name']!r} ({n_finished} "
-              f"finished trials of\n# {tuning['n_timesteps']} agent-steps each), copied from {source} by "
-              "examples/campaign.py.\n")
-    tuning["writes"].parent.mkdir(parents=True, exist_ok=True)
-    tuning["writes"].write_text(header + best.read_text())
+              f"finished trials of up to\n# {tuning['n_timesteps']} agent-steps, pruned ones fewer), copied from {source} "
+              "by examples/campaign.py.\n")
+    writes = Path(tuning["writes"])
+    writes.parent.mkdir(parents=True, exist_ok=True)
+    partial = writes.with_name(f".{writes.name}.{os.getpid()}.partial")
+    try:
+        partial.write_text(header + best.read_text())
+        os.replace(partial, writes)
+    finally:
+        partial.unlink(missing_ok=True)
     return None
 
 
@@ -792,7 +823,7 @@ def write_summary(campaign: Campaign, results_dir: Path) -> Optional[Path]:
 
 @dataclass
 class Job:
-    """A run (or a scale entry) being worked on: its folder, the phases still to run, the running child."""
+    """A run, a scale entry or a tuning worker being worked on: its folder, the phases still to run, the running child."""
 
     key: str
     folder: Path
@@ -816,9 +847,9 @@ class Runner:
     :param campaign: the campaign.
     :param runs_dir: where run folders live.
     :param results_dir: where the small outputs, summaries and plots go.
-    :param parallel: children at a time.
+    :param parallel: cores to fill (trainings take their entry's ``threads``, other children one).
     :param python: the interpreter of the children.
-    :param only: entry names to work on (``None``: all).
+    :param only: entry names to work on, or the tuning section's name (``None``: all).
     :param seeds: seeds to work on (``None``: all), e.g. every entry's seed 0 before any seed 1.
     :param git_commit: commit each run's results folder when it is copied.
     :param log: where progress lines go.
@@ -860,8 +891,11 @@ class Runner:
                 self.log(f"         $ {' '.join(train_command(spec, run_dir, self.python, train_folder(spec, run_dir)))}")
         if self._tuning_selected():
             tuning = self.campaign.tuning
-            state = ("done: " + str(tuning["writes"]) + " exists" if tuning["writes"].is_file() else
-                     f"{tuning_progress(tuning, self.results_dir)} of {tuning['max_total_trials']} trials finished")
+            try:
+                progress = f"{tuning_progress(tuning, self.results_dir)} of {tuning['max_total_trials']} trials finished"
+            except Exception as error:  # e.g. a copy written by another Optuna version
+                progress = f"its copy in {tuning_results(tuning, self.results_dir)} cannot be read: {error}"
+            state = "done: " + str(tuning["writes"]) + " exists" if tuning["writes"].is_file() else progress
             self.log(f"tuning   {tuning['name']}: {tuning['workers']} workers, {state}")
             if not tuning["writes"].is_file():
                 command = tuning_command(tuning, 0, self.runs_dir, self.results_dir, self.python, self.git_commit)
@@ -894,6 +928,8 @@ class Runner:
         """Start the job's next phase. :return: False when there was nothing to start (the job is complete)."""
         while job.phases:
             job.phase = job.phases.pop(0)
+            if job.phase == "tune" and self.campaign.tuning["writes"].is_file():
+                continue  # a spare worker, admitted after the others finished the study
             if job.phase == "finish":
                 self._finish(job)
                 continue
@@ -964,9 +1000,9 @@ class Runner:
                 self.log(f"[{job.key}] ended; the tuned preset is not written: {problem}")
                 return
             self.log(f"[{job.key}] study done: the tuned preset is {tuning['writes']}")
-            if self.git_commit:
-                self._commit([tuning["writes"], tuning_results(tuning, self.results_dir)],
-                             f"campaign {self.campaign.name}: the tuned preset, from study {tuning['name']}")
+            if self.git_commit:  # the preset: the workers committed the study's copy after every trial
+                self._commit([tuning["writes"]], f"campaign {self.campaign.name}: the tuned preset, from study "
+                                                 f"{tuning['name']}")
             return
         if job.scale is not None:
             (job.folder / DONE).write_text(json.dumps({"finished": time.strftime("%Y-%m-%dT%H:%M:%S")}))
@@ -1188,7 +1224,10 @@ class Runner:
             self._pool([*self._tuning_jobs(), *training])
             if self.stopping is None and skipped:
                 # the runs skipped for a missing conf file: the tuned preset's, once the study above wrote it
-                self._pool(self._training_jobs(only_runs=skipped)[0])
+                waited, still_skipped = self._training_jobs(only_runs=skipped)
+                if still_skipped:
+                    self.log(f"still skipped (conf file missing): {sorted(still_skipped)}")
+                self._pool(waited)
             if self.stopping is None:
                 self._pool(self._scale_jobs())
         finally:
@@ -1239,8 +1278,10 @@ def main(argv: Optional[list[str]] = None) -> int:
         unknown = sorted(set(args.only) - known)
         if unknown:
             parser.error(f"--only {unknown}: not entries of {campaign.path} ({sorted(known)})")
-    runs_dir = Path(args.runs_dir).expanduser() if args.runs_dir else Path.home() / "coolman_runs" / campaign.name
-    results_dir = Path(args.results_dir) if args.results_dir else REPO_ROOT / "docs" / "results" / "campaign" / campaign.name
+    # absolute: the children run in the repository root, the runner wherever it was started
+    runs_dir = (Path(args.runs_dir).expanduser() if args.runs_dir else Path.home() / "coolman_runs" / campaign.name).resolve()
+    results_dir = (Path(args.results_dir) if args.results_dir
+                   else REPO_ROOT / "docs" / "results" / "campaign" / campaign.name).resolve()
     if args.seeds is not None:
         unknown_seeds = sorted(set(args.seeds) - {spec.seed for spec in campaign.runs})
         if unknown_seeds:

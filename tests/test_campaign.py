@@ -168,7 +168,7 @@ def test_threads_of_an_entry_count_against_the_cores_the_runner_fills(tmp_path):
     assert {spec.entry: spec.threads for spec in paper.runs}["coolman_14v14_k4"] == 2
 
 
-def test_tuning_section_runs_the_study_writes_the_preset_and_trains_the_runs_that_waited_for_it(tmp_path):
+def test_tuning_section_runs_the_study_writes_the_preset_and_trains_the_runs_that_waited_for_it(tmp_path, monkeypatch):
     """The campaign's study: two tune.py workers (a cheap stand-in trainer) fill it up to its cap, its copy lands in
     the results, its best trial becomes the preset file, and the entry that was skipped for that missing file trains
     with it in the same invocation; the next invocation finds it all done."""
@@ -188,6 +188,10 @@ def test_tuning_section_runs_the_study_writes_the_preset_and_trains_the_runs_tha
     plan = run_campaign(path, tmp_path, "--dry-run").stdout
     assert "tuning   study: 2 workers, 0 of 3 trials finished" in plan and "skip     tuned_s0" in plan
 
+    barrier = tmp_path / "barrier"  # each worker's first trial waits for the other's: both take part
+    barrier.mkdir()
+    monkeypatch.setenv("CHEAP_BARRIER_DIR", str(barrier))
+    monkeypatch.setenv("CHEAP_BARRIER_COUNT", "2")
     result = run_campaign(path, tmp_path)
     assert result.returncode == 0, result.stdout + result.stderr
     assert "[tuning study worker 0] tune" in result.stdout and "[tuning study worker 1] tune" in result.stdout

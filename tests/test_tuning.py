@@ -409,6 +409,21 @@ def test_workers_started_together_sample_different_points_by_their_index():
         StudyConfig(study_name="x", run_folder="unused", n_trials=1, worker_index=-1)
 
 
+def test_cli_worker_index_reaches_the_sampler_seed(tmp_path, monkeypatch):
+    import sb3_coolman.tuning.study as study_module
+
+    seen = []
+    original = study_module._sampler_seed
+
+    def recording(*args):
+        seen.append(args[-1])
+        return original(*args)
+
+    monkeypatch.setattr(study_module, "_sampler_seed", recording)
+    assert _load_tune_module().cli([*_cheap_cli_args(tmp_path, n_trials=1, study_name="indexed"), "--worker-index", "3"]) == 0
+    assert seen == [3]
+
+
 def _load_tune_module():
     spec = importlib.util.spec_from_file_location("tune_cli", TUNE)
     module = importlib.util.module_from_spec(spec)
