@@ -133,8 +133,8 @@ scale:                            # Table 1 (examples/scale.py): seed 0's final 
     n_episodes: 10
     ev_steps: 200
     respawn: true
-  # K = 3 and 4 on maps that grow with the team, after their fixed-map rows: the 1000 v 1000 deployment takes most
-  # of an hour of a core on a CPU without native bfloat16, and the cheap rows should not wait for it
+  # K = 3 and 4 on maps that grow with the team, after their fixed-map rows: the 1000 v 1000 deployment is the longest
+  # (about 15 minutes of a core on the AVX2 CPU, session 7), and the cheap rows should not wait for it
   - name: table1_8v8_k3
     runs: [coolman_k3]
     seed: 0
