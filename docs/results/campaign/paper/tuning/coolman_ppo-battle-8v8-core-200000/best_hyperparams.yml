@@ -1,6 +1,6 @@
-# Best trial of Optuna study 'coolman_ppo-battle-8v8-core-200000': trial 1, mean reward -0.000121 (per agent and step, averaged over the evaluation battles)
+# Best trial of Optuna study 'coolman_ppo-battle-8v8-core-200000': trial 2, mean reward 0.1475 (per agent and step, averaged over the evaluation battles)
 # (after 200000 agent-steps; 5 evaluation battle(s), greedy actions, against 'dqn').
-# Tuned: clip_range, k_neighbors, learning_rate. Written 2026-12-19T01:22:30.
+# Tuned: clip_range, k_neighbors, learning_rate. Written 2026-12-19T01:22:36.
 # Train: python examples/train.py --algo coolman_ppo --env battle-8v8 -conf best_hyperparams.yml
 battle-8v8:
   n_envs: 4
@@ -11,8 +11,8 @@ battle-8v8:
   n_epochs: 4
   gamma: 0.96
   gae_lambda: 0.95
-  learning_rate: lin_1.0009161462339682e-06
-  clip_range: 0.4461784713931869
+  learning_rate: lin_0.0001879186801561703
+  clip_range: 0.466049807130438
   ent_coef: 0.01
   vf_coef: 0.5
   max_grad_norm: 0.5
