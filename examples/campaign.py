@@ -832,6 +832,8 @@ class Job:
     scale: Optional[dict[str, Any]] = None
     #: a worker of the ``tuning`` section: its index
     tuning_worker: Optional[int] = None
+    #: the running child's log file (in ``folder``)
+    log_name: str = ""
     process: Optional[subprocess.Popen] = None
     phase: str = ""
     started: float = 0.0
@@ -947,6 +949,7 @@ class Runner:
                 if job.phase == "restart":
                     shutil.rmtree(job.folder / job.spec.algo, ignore_errors=True)
                 command, log_name = train_command(job.spec, job.folder, self.python, resume), "train.log"
+            job.log_name = log_name
             self.log(f"[{job.key}] {job.phase}: {' '.join(command[1:3])} ... (log: {job.folder / log_name})")
             threads = str(job.spec.threads if job.spec is not None and log_name == "train.log" else 1)
             env = {**os.environ, "OMP_NUM_THREADS": threads, "MKL_NUM_THREADS": threads}
@@ -982,10 +985,8 @@ class Runner:
             self.log(f"[{job.key}] {job.phase} stopped by {self.stopping} (exit {returncode}) after {seconds:.0f} s: "
                      "resumed at the next invocation")
         else:
-            log_name = ("tune.log" if job.tuning_worker is not None else "scale.log" if job.scale is not None
-                        else "evaluate.log" if job.phase == "evaluate" else "train.log")
             self.log(f"[{job.key}] {job.phase} FAILED (exit {returncode}) after {seconds:.0f} s; see "
-                     f"{job.folder / log_name}")
+                     f"{job.folder / job.log_name}")
             self.failed.append(job.key)
         return False
 

@@ -99,8 +99,8 @@ class StudyConfig:
         consistent copy of ``study.db`` go there; a run folder without ``study.db`` starts from that copy
         (:func:`~sb3_coolman.tuning.storage.restore_embedded_storage`), so that a study continues on a new machine
         from what was committed. ``None``: the run folder only.
-    :param git_commit: commit ``results_folder`` each time it is written (``git commit -- <folder>``, nothing else
-        staged is swept in).
+    :param git_commit: commit the files copied into ``results_folder`` each time (``git commit -- <those files>``,
+        nothing else staged is swept in).
     :param worker_index: this worker's index among workers started together on one embedded study (0, 1, ...):
         mixed into the sampler's seed, so that they do not sample the same points (with a shared ``storage`` a random
         token is mixed in instead, since workers on several machines cannot be numbered).
