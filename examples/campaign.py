@@ -440,9 +440,7 @@ def read_state(run_dir: Path) -> dict[str, Any]:
 
 
 def write_state(run_dir: Path, state: dict[str, Any]) -> None:
-    temporary = run_dir / "state.json.tmp"
-    temporary.write_text(json.dumps(state, indent=2))
-    os.replace(temporary, run_dir / "state.json")
+    zoo.replace_atomically(run_dir / "state.json", lambda partial: partial.write_text(json.dumps(state, indent=2)))
 
 
 def committed_results(spec: RunSpec, results_dir: Optional[Path]) -> Optional[Path]:
@@ -657,12 +655,7 @@ def write_tuned_preset(tuning: dict[str, Any], results_dir: Path) -> Optional[st
               "by examples/campaign.py.\n")
     writes = Path(tuning["writes"])
     writes.parent.mkdir(parents=True, exist_ok=True)
-    partial = writes.with_name(f".{writes.name}.{os.getpid()}.partial")
-    try:
-        partial.write_text(header + best.read_text())
-        os.replace(partial, writes)
-    finally:
-        partial.unlink(missing_ok=True)
+    zoo.replace_atomically(writes, lambda partial: partial.write_text(header + best.read_text()))
     return None
 
 

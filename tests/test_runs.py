@@ -73,7 +73,7 @@ def test_resume_after_kill_9_continues_the_run_in_its_folder(tmp_path):
     # half-written monitor line, and a leftover temporary save
     (folder / "battle-8v8.zip").unlink()
     (folder / "rl_model_128_steps.zip").unlink()
-    (folder / ".rl_model_128_steps.tmp.zip").write_bytes(b"PK\x03\x04 cut")
+    (folder / ".rl_model_128_steps.0123456789abcdef.partial.zip").write_bytes(b"PK\x03\x04 cut")
     with open(folder / "monitor.csv", "a") as file:
         file.write("0.1,16,")
     assert monitor_steps(folder)[-2] == 128
@@ -160,10 +160,43 @@ def test_only_the_latest_checkpoints_are_kept_by_default(tmp_path):
     folder = tmp_path / "a" / "ppo" / "battle-8v8_1"
     assert [steps for steps, _ in zoo.list_checkpoints(folder)] == [64, 96, 128]
     assert (folder / "best_model.zip").is_file() and (folder / "battle-8v8.zip").is_file()
-    assert not list(folder.glob(".*tmp*"))  # atomic saves leave no temporary file
+    assert not list(folder.glob(".*"))  # atomic saves leave no partial file
     run_script("train.py", *tiny_train_args("ppo", tmp_path / "b", 128, "--keep-checkpoints", "0", save_freq=32),
                cwd=tmp_path)
     assert len(zoo.list_checkpoints(tmp_path / "b" / "ppo" / "battle-8v8_1")) == 4
+
+
+def test_replace_atomically_keeps_the_old_file_when_the_write_fails(tmp_path):
+    target = tmp_path / "state.json"
+    target.write_text("old")
+    seen = []
+
+    def cut_write(partial: Path) -> None:
+        seen.append(partial)
+        partial.write_text("ha")  # half written, then the writer fails
+        raise OSError("disk full")
+
+    with pytest.raises(OSError, match="disk full"):
+        zoo.replace_atomically(target, cut_write)
+    assert target.read_text() == "old" and [path.name for path in tmp_path.iterdir()] == ["state.json"]
+    # the partial lies beside the target (an atomic rename) and is hidden from globs such as rl_model_*_steps.zip
+    assert seen[0].parent == tmp_path and seen[0].name.startswith(".state.") and seen[0].suffix == ".json"
+
+    assert zoo.replace_atomically(target, lambda partial: partial.write_text("new")) == target
+    assert target.read_text() == "new" and [path.name for path in tmp_path.iterdir()] == ["state.json"]
+    # SB3's savers add ".zip" / ".pkl" to a suffix-less path: the partial keeps the suffix they need
+    bare = tmp_path / "model"
+    zoo.replace_atomically(bare, lambda partial: partial.write_text(partial.suffix), partial_suffix=".zip")
+    assert bare.read_text() == ".zip"
+    # two partials of one file at once (two workers) never share a name
+    names = []
+
+    def outer_write(first: Path) -> None:
+        zoo.replace_atomically(target, lambda second: names.extend([first.name, second.name]) or second.write_text("inner"))
+        first.write_text("outer")
+
+    zoo.replace_atomically(target, outer_write)
+    assert names[0] != names[1] and target.read_text() == "outer"
 
 
 # ----------------------------------------------------------------------- 6, 7: damaged zips, another algorithm's zip

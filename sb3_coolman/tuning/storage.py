@@ -52,6 +52,8 @@ from optuna.storages import JournalStorage, RDBStorage, RetryHeartbeatStaleTrial
 from optuna.storages.journal import JournalFileBackend
 from optuna.trial import FrozenTrial, TrialState
 
+from sb3_coolman.zoo.models import replace_atomically
+
 #: File name of the embedded SQLite storage inside the run folder.
 EMBEDDED_STORAGE_NAME = "study.db"
 #: File name of the journal storage of earlier versions, converted on first use.
@@ -382,13 +384,7 @@ def snapshot_database(source: Union[str, Path], destination: Union[str, Path]) -
     :return: ``destination``.
     """
     source, destination = Path(source), Path(destination)
-    partial = destination.with_name(f".{destination.name}.{uuid.uuid4().hex}.partial")
-    try:
-        _backup_database(source, partial)
-        os.replace(partial, destination)
-    finally:
-        partial.unlink(missing_ok=True)
-    return destination
+    return replace_atomically(destination, lambda partial: _backup_database(source, partial))
 
 
 def restore_embedded_storage(

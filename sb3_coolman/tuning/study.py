@@ -54,6 +54,7 @@ from sb3_coolman.tuning.storage import (
     snapshot_database,
 )
 from sb3_coolman.zoo.hyperparams import to_yaml_value
+from sb3_coolman.zoo.models import replace_atomically
 from sb3_coolman.zoo.runs import git_commit_paths
 
 #: Study user attribute holding :meth:`ObjectiveSettings.to_record`.
@@ -638,13 +639,8 @@ def mirror_study(study: optuna.Study, objective: CoolmanObjective, config: Study
         written = write_summary(study, objective, config.run_folder)
         for path in written.values():
             if isinstance(path, Path):
-                partial = results / f".{path.name}.{uuid.uuid4().hex}.partial"
-                try:
-                    shutil.copy2(path, partial)
-                    os.replace(partial, results / path.name)
-                finally:
-                    partial.unlink(missing_ok=True)
-                copied.append(results / path.name)
+                copy_to = results / path.name
+                copied.append(replace_atomically(copy_to, lambda partial, written=path: shutil.copy2(written, partial)))
         if config.git_commit:
             trials = study.get_trials(deepcopy=False)
             n_done = sum(trial.state in (TrialState.COMPLETE, TrialState.PRUNED) for trial in trials)

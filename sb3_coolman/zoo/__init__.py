@@ -73,6 +73,7 @@ from sb3_coolman.zoo.models import (
     get_algo_class,
     load_model,
     model_steps,
+    replace_atomically,
     save_model_atomically,
     save_replay_buffer_atomically,
 )
@@ -160,6 +161,7 @@ __all__ = [
     "read_monitor_csv",
     "read_python_hyperparams",
     "read_run_config",
+    "replace_atomically",
     "replay_buffer_checkpoint_path",
     "run_cli",
     "run_folder",

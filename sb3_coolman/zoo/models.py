@@ -5,8 +5,9 @@ count, and saves that a kill cannot truncate.
 
 import importlib
 import os
+import uuid
 from pathlib import Path
-from typing import Any, Optional, Union
+from typing import Any, Callable, Optional, Union
 
 from stable_baselines3.common.base_class import BaseAlgorithm
 
@@ -142,6 +143,30 @@ def check_saved_model_path(path: Union[str, Path]) -> Path:
     return path
 
 
+def replace_atomically(path: Union[str, Path], write: Callable[[Path], Any], partial_suffix: Optional[str] = None) -> Path:
+    """
+    Replace ``path`` with what ``write`` writes, so that a reader (``git add``, a resumed run, another worker) sees the
+    previous file or the new one, never half a file, and a failed or killed write leaves the previous file as it was.
+    ``write`` writes a partial file beside ``path`` (same folder, so the same file system and an atomic rename), which
+    is then renamed over ``path``; a partial left by an exception is removed.
+
+    :param path: the file to replace (created when missing; its folder must exist).
+    :param write: called once with the partial file's path; its return value is ignored.
+    :param partial_suffix: the partial file's suffix, ``path``'s own by default; SB3's ``model.save`` and
+        ``save_to_pkl`` add ``.zip`` / ``.pkl`` to a path without a suffix, so their partials must end in one.
+    :return: ``path``.
+    """
+    path = Path(path)
+    # unique per call: two writers of one file (two tuning workers, two campaign invocations) never share a partial
+    suffix = path.suffix if partial_suffix is None else partial_suffix
+    partial = path.with_name(f".{path.stem}.{uuid.uuid4().hex}.partial{suffix}")
+    try:
+        write(partial)
+        os.replace(partial, path)
+    finally:
+        partial.unlink(missing_ok=True)
+    return path
+
 
 def save_model_atomically(model: BaseAlgorithm, path: Union[str, Path]) -> Path:
     """
@@ -152,11 +177,7 @@ def save_model_atomically(model: BaseAlgorithm, path: Union[str, Path]) -> Path:
     :param path: the ``.zip`` path.
     :return: the path.
     """
-    path = Path(path)
-    temporary = path.with_name(f".{path.stem}.tmp.zip")
-    model.save(temporary)
-    os.replace(temporary, path)
-    return path
+    return replace_atomically(path, model.save, partial_suffix=".zip")
 
 
 
@@ -168,11 +189,7 @@ def save_replay_buffer_atomically(model: BaseAlgorithm, path: Union[str, Path]) 
     """
     if getattr(model, "replay_buffer", None) is None or not hasattr(model, "save_replay_buffer"):
         return None
-    path = Path(path)
-    temporary = path.with_name(f".{path.stem}.tmp.pkl")
-    model.save_replay_buffer(temporary)
-    os.replace(temporary, path)
-    return path
+    return replace_atomically(path, model.save_replay_buffer, partial_suffix=".pkl")
 
 
 

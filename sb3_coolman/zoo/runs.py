@@ -18,7 +18,7 @@ from stable_baselines3.common import utils as sb3_utils
 from stable_baselines3.common.base_class import BaseAlgorithm
 
 from sb3_coolman.zoo.hyperparams import to_yaml_value
-from sb3_coolman.zoo.models import model_steps, save_model_atomically, save_replay_buffer_atomically
+from sb3_coolman.zoo.models import model_steps, replace_atomically, save_model_atomically, save_replay_buffer_atomically
 
 
 def run_id_of_folder(folder: Union[str, Path]) -> int:
@@ -371,13 +371,15 @@ def truncate_monitor(path: Union[str, Path], steps: int) -> tuple[int, float]:
         last_t = last
     if "agent_steps" not in fieldnames:
         fieldnames.append("agent_steps")  # rows of an older monitor keep an empty value
-    temporary = path.with_name(f".{path.name}.tmp")
-    with open(temporary, "w", newline="\n") as file:
-        file.write(header if header.startswith("#") else "#{}\n")
-        writer = csv.DictWriter(file, fieldnames=fieldnames, extrasaction="ignore")
-        writer.writeheader()
-        writer.writerows(kept)
-    os.replace(temporary, path)
+
+    def write_rows(partial: Path) -> None:
+        with open(partial, "w", newline="\n") as file:
+            file.write(header if header.startswith("#") else "#{}\n")
+            writer = csv.DictWriter(file, fieldnames=fieldnames, extrasaction="ignore")
+            writer.writeheader()
+            writer.writerows(kept)
+
+    replace_atomically(path, write_rows)
     return dropped, last_t
 
 
