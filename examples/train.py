@@ -50,6 +50,7 @@ from sb3_coolman.zoo.models import (
     check_saved_model_path,
     get_algo_class,
     model_steps,
+    remove_partials,
     save_model_atomically,
     save_replay_buffer_atomically,
 )
@@ -444,6 +445,9 @@ def train(parser: argparse.ArgumentParser, args: argparse.Namespace) -> Path:
             "time": time.strftime("%Y-%m-%dT%H:%M:%S")}]
         save_run_config(log_path, args.env, used_hyperparams, cli_args)
         print(f"Resuming {log_path} from {trained_agent.name} at {start_steps} agent-steps, up to {n_timesteps}")
+        # the saves a kill cut short (a replay buffer's can weigh a GB); nothing else writes to the run folder now
+        for partial in remove_partials(log_path):
+            print(f"Removed {partial.name}, a save cut short")
     # a resumed run draws new battles and new randomness (the run's seed again would replay the run's start)
     run_seed = seed if start_steps == 0 else (seed + start_steps) % (2**31 - 1)
 

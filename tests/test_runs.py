@@ -73,13 +73,15 @@ def test_resume_after_kill_9_continues_the_run_in_its_folder(tmp_path):
     # half-written monitor line, and a leftover temporary save
     (folder / "battle-8v8.zip").unlink()
     (folder / "rl_model_128_steps.zip").unlink()
-    (folder / ".rl_model_128_steps.0123456789abcdef.partial.zip").write_bytes(b"PK\x03\x04 cut")
+    cut_save = folder / f".rl_model_128_steps.{'0123456789abcdef' * 2}.partial.zip"
+    cut_save.write_bytes(b"PK\x03\x04 cut")
     with open(folder / "monitor.csv", "a") as file:
         file.write("0.1,16,")
     assert monitor_steps(folder)[-2] == 128
 
     result = run_script("train.py", "--resume", str(folder), "-n", "160", cwd=tmp_path)
     assert "from rl_model_64_steps.zip at 64 agent-steps, up to 160" in result.stdout
+    assert f"Removed {cut_save.name}" in result.stdout and not cut_save.exists()
     assert sorted(path.name for path in (logs / "coolman_ppo").iterdir()) == ["battle-8v8_1"]  # no new folder
     model = zoo.get_algo_class("coolman_ppo").load(folder / "battle-8v8.zip", device="cpu")
     assert model.num_timesteps == 160
@@ -184,10 +186,13 @@ def test_replace_atomically_keeps_the_old_file_when_the_write_fails(tmp_path):
 
     assert zoo.replace_atomically(target, lambda partial: partial.write_text("new")) == target
     assert target.read_text() == "new" and [path.name for path in tmp_path.iterdir()] == ["state.json"]
-    # SB3's savers add ".zip" / ".pkl" to a suffix-less path: the partial keeps the suffix they need
-    bare = tmp_path / "model"
-    zoo.replace_atomically(bare, lambda partial: partial.write_text(partial.suffix), partial_suffix=".zip")
-    assert bare.read_text() == ".zip"
+    # the partial reads as what it holds; SB3's savers write to it as given (they add ".pkl" only to a bare path)
+    from stable_baselines3.common.save_util import load_from_pkl, save_to_pkl
+
+    bare = tmp_path / "buffer"
+    zoo.replace_atomically(bare, lambda partial: save_to_pkl(partial, {"kept": partial.suffix}), partial_suffix=".pkl")
+    assert load_from_pkl(bare) == {"kept": ".pkl"}
+    assert sorted(path.name for path in tmp_path.iterdir()) == ["buffer", "state.json"]
     # two partials of one file at once (two workers) never share a name
     names = []
 
@@ -197,6 +202,16 @@ def test_replace_atomically_keeps_the_old_file_when_the_write_fails(tmp_path):
 
     zoo.replace_atomically(target, outer_write)
     assert names[0] != names[1] and target.read_text() == "outer"
+
+    # what kills leave behind is cleared by name; the folder's other hidden files and look-alikes stay
+    leftovers = [tmp_path / f".state.{'ab' * 16}.partial.json", tmp_path / f".replay_buffer.{'cd' * 16}.partial.pkl",
+                 tmp_path / f".study.{'ef' * 16}.partial"]
+    kept = [tmp_path / ".summary.lock", tmp_path / ".state.json.partial", tmp_path / f"state.{'ab' * 16}.partial.json"]
+    for path in leftovers + kept:
+        path.write_text("x")
+    assert zoo.remove_partials(tmp_path) == sorted(leftovers)
+    assert all(path.exists() for path in kept) and not any(path.exists() for path in leftovers)
+    assert zoo.remove_partials(tmp_path / "missing") == []
 
 
 # ----------------------------------------------------------------------- 6, 7: damaged zips, another algorithm's zip

@@ -477,7 +477,7 @@ def test_results_folder_keeps_the_study_and_a_new_machine_continues_from_it(tmp_
     assert len(finished_trials(copy_path, "kept")) == 3  # written after each trial, so complete already here
     for name in ("trials.csv", "trials.md", "best_hyperparams.yml", "param_importances.png"):
         assert (results / name).is_file(), name
-    assert not list(results.glob(".*.partial"))
+    assert not list(results.glob(".*"))  # no partial copy left
 
     # a new machine: no run folder; the same study continues from the copy up to a larger cap
     config = dataclasses.replace(config, run_folder=tmp_path / "machine2" / "kept", max_total_trials=5)

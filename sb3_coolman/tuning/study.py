@@ -640,7 +640,7 @@ def mirror_study(study: optuna.Study, objective: CoolmanObjective, config: Study
         for path in written.values():
             if isinstance(path, Path):
                 copy_to = results / path.name
-                copied.append(replace_atomically(copy_to, lambda partial, written=path: shutil.copy2(written, partial)))
+                copied.append(replace_atomically(copy_to, lambda partial, source=path: shutil.copy2(source, partial)))
         if config.git_commit:
             trials = study.get_trials(deepcopy=False)
             n_done = sum(trial.state in (TrialState.COMPLETE, TrialState.PRUNED) for trial in trials)
