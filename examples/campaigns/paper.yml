@@ -40,6 +40,8 @@ runs:
   - name: dgn
     label: DGN
     algo: dgn
+    threads: 2                    # both cores, alone: a 2M run takes about 2 h at the 2-thread rate on native bfloat16
+                                  # (282 agent-steps/s, 165 on one thread; AMD EPYC with AVX-512 BF16, 2026-12-20)
   - name: dqn
     label: DQN
     algo: dqn
@@ -75,6 +77,7 @@ runs:
   - name: dgn_nodeath
     label: DGN, deaths do not end returns
     algo: dgn
+    threads: 2                    # as the dgn entry: the only way a 2M DGN run fits a 3-hour sitting
     env_kwargs:
       death_ends_return: false
   # --- Table 1: the 14 v 14 model, trained with K = 4 (coolman_ppo.yml's battle-14v14 entry) ----------------------
