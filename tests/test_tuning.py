@@ -30,6 +30,7 @@ import yaml
 from optuna.trial import TrialState
 
 from sb3_coolman import zoo
+from sb3_coolman.common.precision import auto_cpu_precision, cpu_model_name
 from sb3_coolman.tuning import (
     CoolmanObjective,
     ObjectiveSettings,
@@ -613,6 +614,10 @@ def test_summary_tables_plots_and_yaml(tmp_path):
     written = write_summary(study, CoolmanObjective(settings, trainer=cheap_trainer), tmp_path)
     lines = (tmp_path / "trials.csv").read_text().splitlines()
     assert lines[0].startswith("number,state,value,clip_range,k_neighbors,learning_rate") and len(lines) == 7
+    header = lines[0].split(",")
+    # each trial records the CPU it ran on and what precision="auto" meant there (a study may span machines)
+    assert {line.split(",")[header.index("auto_precision")] for line in lines[1:]} == {auto_cpu_precision()}
+    assert all(trial.user_attrs["worker_machine"]["cpu"] == cpu_model_name() for trial in study.trials)
     markdown = (tmp_path / "trials.md").read_text()
     best = study.best_trial
     assert markdown.splitlines()[6].startswith(f"| {best.number} | COMPLETE |")  # best first

@@ -66,6 +66,9 @@ WORKER_ATTR = "worker"
 WORKER_HOST_ATTR = "worker_host"
 #: Trial user attribute holding the process id of that worker.
 WORKER_PID_ATTR = "worker_pid"
+#: Trial user attribute holding the worker's machine (``precision.machine_summary()``): a study continued on another
+#: machine mixes CPUs, and ``precision="auto"`` trains in bfloat16 on some and float32 on others.
+WORKER_MACHINE_ATTR = "worker_machine"
 
 _RDB_URL_PREFIXES = ("postgresql", "postgres", "mysql", "sqlite", "oracle", "mssql")
 

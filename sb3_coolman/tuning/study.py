@@ -41,10 +41,12 @@ import yaml
 from optuna.study import MaxTrialsCallback
 from optuna.trial import FrozenTrial, TrialState
 
+from sb3_coolman.common.precision import machine_summary
 from sb3_coolman.tuning.objective import CoolmanObjective, ObjectiveSettings, Trainer
 from sb3_coolman.tuning.storage import (
     WORKER_ATTR,
     WORKER_HOST_ATTR,
+    WORKER_MACHINE_ATTR,
     WORKER_PID_ATTR,
     embedded_storage_path,
     make_retry_callback,
@@ -322,6 +324,7 @@ def run_study(
     retry_callback = make_retry_callback(config.max_retry)
     token = uuid.uuid4().hex
     host = socket.gethostname()
+    machine = machine_summary()
     study.sampler = make_sampler(
         config.sampler,
         _sampler_seed(settings.seed, len(study.get_trials(deepcopy=False)), config.storage is not None, token,
@@ -339,6 +342,7 @@ def run_study(
         trial.set_user_attr(WORKER_ATTR, token)
         trial.set_user_attr(WORKER_HOST_ATTR, host)
         trial.set_user_attr(WORKER_PID_ATTR, os.getpid())
+        trial.set_user_attr(WORKER_MACHINE_ATTR, machine)
         current_trial["number"] = trial.number
         try:
             value = objective(trial)
@@ -421,7 +425,7 @@ def trial_rows(study: optuna.Study) -> tuple[list[str], list[dict[str, Any]]]:
     trials = study.get_trials(deepcopy=False)
     param_names = sorted({name for trial in trials for name in trial.params})
     columns = ["number", "state", "value", *param_names, "evaluations", "last_evaluation", "duration_s",
-               "retry_of", "worker_host", "note", "datetime_start"]
+               "retry_of", "worker_host", "auto_precision", "note", "datetime_start"]
     rows = []
     for trial in trials:
         duration = None
@@ -440,6 +444,8 @@ def trial_rows(study: optuna.Study) -> tuple[list[str], list[dict[str, Any]]]:
             "duration_s": None if duration is None else round(duration, 1),
             "retry_of": trial.system_attrs.get("failed_trial"),
             "worker_host": trial.user_attrs.get(WORKER_HOST_ATTR),
+            # what precision="auto" trained the encoders in on the worker's CPU; none for trials of earlier versions
+            "auto_precision": trial.user_attrs.get(WORKER_MACHINE_ATTR, {}).get("auto_precision_cpu"),
             "note": note,
             "datetime_start": trial.datetime_start.isoformat(timespec="seconds") if trial.datetime_start else None,
         })
@@ -476,7 +482,8 @@ def write_trials_tables(study: optuna.Study, folder: Union[str, Path]) -> tuple[
         f"# Study `{study.study_name}`",
         "",
         f"{len(rows)} trials; value = mean reward (per agent and step, averaged over the evaluation battles) at the "
-        "last evaluation (complete trials only).",
+        "last evaluation (complete trials only). `auto_precision`: what `precision=\"auto\"` trained the encoders in "
+        "on the worker's CPU (bf16 with native bfloat16, else fp32; blank for trials from before it was recorded).",
         "",
         "| " + " | ".join(md_columns) + " |",
         "|" + "|".join(" --- " for _ in md_columns) + "|",
