@@ -69,7 +69,9 @@ the replay buffer and a resumed run continues with it); one without a readable m
 is started again. Each run has a ``lock`` file with the runner's and its child's PIDs: a second runner skips runs
 whose lock names a live process, and takes over the locks of dead ones. SIGTERM or SIGINT to the runner is forwarded
 to its children (each in its own session, so a terminal's Ctrl-C reaches them once, through the runner); it waits for
-them to save and exits with 143 or 130.
+them to save and exits with 143 or 130. ``--stop-after 2h40m`` does the same by itself that long after it started
+(SIGTERM to the children, exit 143), for a sitting that ends hard at a known time: the trainings save a checkpoint,
+the study's workers queue their running trials again and commit its copy, before the sitting's end kills them.
 """
 
 import argparse
@@ -848,11 +850,13 @@ class Runner:
     :param seeds: seeds to work on (``None``: all), e.g. every entry's seed 0 before any seed 1.
     :param git_commit: commit each run's results folder when it is copied.
     :param log: where progress lines go.
+    :param stop_after: seconds after :meth:`run` starts at which it stops as on SIGTERM (``None``: never).
     """
 
     def __init__(self, campaign: Campaign, runs_dir: Path, results_dir: Path, parallel: int = 2,
                  python: str = sys.executable, only: Optional[list[str]] = None, git_commit: bool = False,
-                 log: Callable[[str], None] = print, seeds: Optional[list[int]] = None) -> None:
+                 log: Callable[[str], None] = print, seeds: Optional[list[int]] = None,
+                 stop_after: Optional[float] = None) -> None:
         self.campaign = campaign
         self.runs_dir = Path(runs_dir)
         self.results_dir = Path(results_dir)
@@ -862,6 +866,8 @@ class Runner:
         self.seeds = seeds
         self.git_commit = git_commit
         self.log = log
+        self.stop_after = stop_after
+        self.deadline: Optional[float] = None
         self.stopping: Optional[str] = None
         self.active: list[Job] = []
         self.failed: list[str] = []
@@ -909,10 +915,13 @@ class Runner:
 
     # -- signals -------------------------------------------------------------------------------------------------
     def _handle_signal(self, signum: int, frame: Any) -> None:
-        name = signal.Signals(signum).name
+        self._stop(signum, f"{signal.Signals(signum).name} received")
+
+    def _stop(self, signum: int, why: str) -> None:
+        """Stop: pass ``signum`` to the running children (they save) and start nothing more."""
         first = self.stopping is None
-        self.stopping = self.stopping or name
-        self.log(f"{name} received: {'stopping; ' if first else ''}forwarded to {len(self.active)} children, waiting "
+        self.stopping = self.stopping or signal.Signals(signum).name
+        self.log(f"{why}: {'stopping; ' if first else ''}forwarded to {len(self.active)} children, waiting "
                  "for them to save")
         for job in self.active:
             if job.process is not None and job.process.poll() is None:
@@ -1138,6 +1147,8 @@ class Runner:
         signal stops the runner."""
         pending = list(jobs)
         while pending or self.active:
+            if self.deadline is not None and self.stopping is None and time.time() >= self.deadline:
+                self._stop(signal.SIGTERM, f"--stop-after {self.stop_after:.0f} s reached (SIGTERM)")
             while pending and self._has_room(pending[0]) and self.stopping is None:
                 job = pending.pop(0)
                 if job.spec is not None:
@@ -1211,6 +1222,7 @@ class Runner:
             by SIGINT / SIGTERM after the children saved).
         """
         self.runs_dir.mkdir(parents=True, exist_ok=True)
+        self.deadline = None if self.stop_after is None else time.time() + self.stop_after
         previous = {signum: signal.signal(signum, self._handle_signal) for signum in (signal.SIGINT, signal.SIGTERM)}
         try:
             # the study's workers first, beside the trainings that do not wait for it
@@ -1238,6 +1250,24 @@ class Runner:
         return 1 if self.failed else 0
 
 
+_DURATION = re.compile(r"^(?:(?P<h>\d+(?:\.\d+)?)h)?(?:(?P<m>\d+(?:\.\d+)?)m)?(?:(?P<s>\d+(?:\.\d+)?)s)?$")
+
+
+def parse_duration(text: str) -> float:
+    """
+    :param text: a duration with units, such as ``2h40m``, ``150m``, ``1.5h`` or ``90s``.
+    :return: its seconds (positive).
+    """
+    match = _DURATION.match(text.strip().lower())
+    if not text.strip() or match is None or not any(match.groupdict().values()):
+        raise argparse.ArgumentTypeError(f"{text!r} is not a duration: give hours, minutes or seconds with their units, "
+                                         "such as 2h40m, 150m, 1.5h or 90s")
+    seconds = sum(float(match[unit] or 0) * scale for unit, scale in (("h", 3600), ("m", 60), ("s", 1)))
+    if seconds <= 0:
+        raise argparse.ArgumentTypeError(f"{text!r}: the duration must be positive")
+    return seconds
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("campaign", help="the campaign YAML file (e.g. examples/campaigns/paper.yml)")
@@ -1254,6 +1284,9 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--dry-run", action="store_true", help="print the plan (what would run, resume, skip) and exit")
     parser.add_argument("--git-commit", action="store_true", help="git-commit each run's results folder when it finishes")
     parser.add_argument("--python", default=sys.executable, help="interpreter of the children (default: this one)")
+    parser.add_argument("--stop-after", type=parse_duration, default=None, metavar="DURATION",
+                        help="stop as on SIGTERM this long after starting (e.g. 2h40m; the children save, exit 143): "
+                             "for a sitting that ends hard at a known time")
     return parser
 
 
@@ -1282,7 +1315,8 @@ def main(argv: Optional[list[str]] = None) -> int:
             parser.error(f"--seeds {unknown_seeds}: no run of {campaign.path} has them "
                          f"(seeds: {sorted({s.seed for s in campaign.runs})})")
     runner = Runner(campaign, runs_dir, results_dir, parallel=args.parallel, python=args.python, only=args.only,
-                    git_commit=args.git_commit, log=lambda line: print(line, flush=True), seeds=args.seeds)
+                    git_commit=args.git_commit, log=lambda line: print(line, flush=True), seeds=args.seeds,
+                    stop_after=args.stop_after)
     print(f"Campaign {campaign.name} ({campaign.path}): {len(runner.specs())} runs; runs in {runs_dir}, results in "
           f"{results_dir}", flush=True)
     if args.dry_run:

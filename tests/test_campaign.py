@@ -467,6 +467,32 @@ def test_sigterm_is_forwarded_and_the_run_resumes_later(tmp_path):
     assert "SIGTERM received" in out and "resumed at the next invocation" in out
 
 
+@pytest.mark.parametrize("text, seconds", [("2h40m", 9600), ("150m", 9000), ("1.5h", 5400), ("90s", 90), ("1h0m30s", 3630)])
+def test_stop_after_reads_durations_with_units(text, seconds):
+    assert campaign.parse_duration(text) == seconds
+
+
+@pytest.mark.parametrize("text", ["150", "", "2 hours", "0m", "h", "-5m"])
+def test_stop_after_refuses_a_duration_without_units(text, capsys):
+    with pytest.raises(SystemExit):
+        campaign.build_parser().parse_args(["c.yml", "--stop-after", text])
+    assert "--stop-after" in capsys.readouterr().err
+
+
+def test_stop_after_stops_the_runner_as_sigterm_does(tmp_path):
+    path = write_campaign(tmp_path, n_timesteps=200_000)
+    start = time.time()
+    result = run_campaign(path, tmp_path, "--stop-after", "20s")
+    assert result.returncode == 143, result.stdout + result.stderr
+    assert time.time() - start < 120  # the run's 200k agent-steps would take many minutes
+    assert "--stop-after 20 s reached (SIGTERM): stopping; forwarded to 1 children" in result.stdout
+    run_dir = tmp_path / "runs" / "coolman_s0"
+    assert not (run_dir / "lock").exists() and not (run_dir / "done.json").exists()
+    # stopped, not failed: resumed (a checkpoint was written) or started again (stopped before its first save)
+    assert "FAILED" not in result.stdout and "resumed at the next invocation" in result.stdout
+    assert campaign.run_status(campaign.load_campaign(path).runs[0], run_dir)[0] in ("resume", "restart")
+
+
 def test_git_commit_commits_the_runs_results_folder_only(tmp_path):
     repo = tmp_path / "repo"
     results = repo / "docs" / "results"
