@@ -71,7 +71,10 @@ whose lock names a live process, and takes over the locks of dead ones. SIGTERM 
 to its children (each in its own session, so a terminal's Ctrl-C reaches them once, through the runner); it waits for
 them to save and exits with 143 or 130. ``--stop-after 2h40m`` does the same by itself that long after it started
 (SIGTERM to the children, exit 143), for a sitting that ends hard at a known time: the trainings save a checkpoint,
-the study's workers queue their running trials again and commit its copy, before the sitting's end kills them.
+the study's workers queue their running trials again (and, with ``--git-commit``, commit its copy) before the
+sitting's end kills them. Leave the saves a few minutes: a DGN checkpoint carries its replay buffer (about 0.6 GB).
+A SIGTERM that reaches the runner while that stop's children save is not passed on (a second one would make them
+quit at once, their saves cut short); SIGINT still is.
 """
 
 import argparse
@@ -867,7 +870,7 @@ class Runner:
         self.git_commit = git_commit
         self.log = log
         self.stop_after = stop_after
-        self.deadline: Optional[float] = None
+        self.deadline: Optional[float] = None  # time.monotonic() at which run() stops
         self.stopping: Optional[str] = None
         self.active: list[Job] = []
         self.failed: list[str] = []
@@ -915,10 +918,22 @@ class Runner:
 
     # -- signals -------------------------------------------------------------------------------------------------
     def _handle_signal(self, signum: int, frame: Any) -> None:
+        if signum == signal.SIGTERM and self._deadline_passed() and self.stopping is not None:
+            # the children got the deadline's SIGTERM and save: a second would cut their saves short (SignalStop)
+            self.log("SIGTERM received while the --stop-after stop waits for the children to save: not forwarded")
+            return
         self._stop(signum, f"{signal.Signals(signum).name} received")
 
+    def _deadline_passed(self) -> bool:
+        return self.deadline is not None and time.monotonic() >= self.deadline
+
     def _stop(self, signum: int, why: str) -> None:
-        """Stop: pass ``signum`` to the running children (they save) and start nothing more."""
+        """
+        Stop: pass ``signum`` to the running children (they save) and start nothing more.
+
+        :param signum: the signal to forward.
+        :param why: the log line's reason.
+        """
         first = self.stopping is None
         self.stopping = self.stopping or signal.Signals(signum).name
         self.log(f"{why}: {'stopping; ' if first else ''}forwarded to {len(self.active)} children, waiting "
@@ -1147,8 +1162,8 @@ class Runner:
         signal stops the runner."""
         pending = list(jobs)
         while pending or self.active:
-            if self.deadline is not None and self.stopping is None and time.time() >= self.deadline:
-                self._stop(signal.SIGTERM, f"--stop-after {self.stop_after:.0f} s reached (SIGTERM)")
+            if self.stopping is None and self._deadline_passed():
+                self._stop(signal.SIGTERM, f"--stop-after {self.stop_after:g} s reached (SIGTERM)")
             while pending and self._has_room(pending[0]) and self.stopping is None:
                 job = pending.pop(0)
                 if job.spec is not None:
@@ -1190,6 +1205,9 @@ class Runner:
         finished run, also those trained on another machine, not only the runs whose folders are here.
         """
         for job in self.campaign.plots:
+            if self._deadline_passed():
+                self.log(f"[plot {job['name']}] not drawn: --stop-after reached (the next invocation draws it)")
+                continue
             folders, labels = [], []
             for entry in job["runs"]:
                 for spec in self.campaign.entry_runs(entry):
@@ -1222,7 +1240,7 @@ class Runner:
             by SIGINT / SIGTERM after the children saved).
         """
         self.runs_dir.mkdir(parents=True, exist_ok=True)
-        self.deadline = None if self.stop_after is None else time.time() + self.stop_after
+        self.deadline = None if self.stop_after is None else time.monotonic() + self.stop_after
         previous = {signum: signal.signal(signum, self._handle_signal) for signum in (signal.SIGINT, signal.SIGTERM)}
         try:
             # the study's workers first, beside the trainings that do not wait for it
@@ -1257,6 +1275,7 @@ def parse_duration(text: str) -> float:
     """
     :param text: a duration with units, such as ``2h40m``, ``150m``, ``1.5h`` or ``90s``.
     :return: its seconds (positive).
+    :raises argparse.ArgumentTypeError: for text without units, or a zero duration.
     """
     match = _DURATION.match(text.strip().lower())
     if not text.strip() or match is None or not any(match.groupdict().values()):
@@ -1264,7 +1283,7 @@ def parse_duration(text: str) -> float:
                                          "such as 2h40m, 150m, 1.5h or 90s")
     seconds = sum(float(match[unit] or 0) * scale for unit, scale in (("h", 3600), ("m", 60), ("s", 1)))
     if seconds <= 0:
-        raise argparse.ArgumentTypeError(f"{text!r}: the duration must be positive")
+        raise argparse.ArgumentTypeError(f"{text!r} must be positive (a zero duration would stop at once)")
     return seconds
 
 

@@ -472,25 +472,63 @@ def test_stop_after_reads_durations_with_units(text, seconds):
     assert campaign.parse_duration(text) == seconds
 
 
-@pytest.mark.parametrize("text", ["150", "", "2 hours", "0m", "h", "-5m"])
-def test_stop_after_refuses_a_duration_without_units(text, capsys):
+@pytest.mark.parametrize("text, message", [("150", "is not a duration"), ("", "is not a duration"),
+                                           ("2 hours", "is not a duration"), ("h", "is not a duration"),
+                                           ("-5m", "is not a duration"), ("0m", "must be positive")])
+def test_stop_after_refuses_a_duration_without_units_or_length(text, message, capsys):
     with pytest.raises(SystemExit):
-        campaign.build_parser().parse_args(["c.yml", "--stop-after", text])
-    assert "--stop-after" in capsys.readouterr().err
+        campaign.build_parser().parse_args(["c.yml", f"--stop-after={text}"])
+    assert f"argument --stop-after: {text!r} {message}" in capsys.readouterr().err
 
 
 def test_stop_after_stops_the_runner_as_sigterm_does(tmp_path):
     path = write_campaign(tmp_path, n_timesteps=200_000)
     start = time.time()
-    result = run_campaign(path, tmp_path, "--stop-after", "20s")
+    result = run_campaign(path, tmp_path, "--stop-after", "30s")  # the child learns by then (checkpoints every 48)
     assert result.returncode == 143, result.stdout + result.stderr
     assert time.time() - start < 120  # the run's 200k agent-steps would take many minutes
-    assert "--stop-after 20 s reached (SIGTERM): stopping; forwarded to 1 children" in result.stdout
+    assert "--stop-after 30 s reached (SIGTERM): stopping; forwarded to 1 children" in result.stdout
     run_dir = tmp_path / "runs" / "coolman_s0"
     assert not (run_dir / "lock").exists() and not (run_dir / "done.json").exists()
-    # stopped, not failed: resumed (a checkpoint was written) or started again (stopped before its first save)
+    # stopped, not failed: the child saved and exited as on SIGTERM, and the run resumes from that save
     assert "FAILED" not in result.stdout and "resumed at the next invocation" in result.stdout
-    assert campaign.run_status(campaign.load_campaign(path).runs[0], run_dir)[0] in ("resume", "restart")
+    assert json.loads((run_dir / "state.json").read_text())["segments"][-1]["returncode"] == 143
+    assert campaign.run_status(campaign.load_campaign(path).runs[0], run_dir)[0] == "resume"
+
+
+def test_a_sigterm_while_the_stop_after_stop_saves_is_not_forwarded(tmp_path):
+    class Child:  # a child that records the signals it gets and ends on the first (after its save)
+        def __init__(self):
+            self.signals = []
+
+        def poll(self):
+            return 143 if self.signals else None
+
+        def send_signal(self, signum):
+            self.signals.append(signum)
+
+    lines = []
+    runner = campaign.Runner(campaign.load_campaign(write_campaign(tmp_path)), tmp_path / "runs", tmp_path / "results",
+                             log=lines.append, stop_after=60.0)
+    job = campaign.Job(key="coolman_s0", folder=tmp_path, phases=[], process=Child())
+    runner.active = [job]
+    runner._handle_signal(signal.SIGTERM, None)  # before any deadline (run() not started): forwarded as always
+    assert job.process.signals == [signal.SIGTERM] and runner.stopping == "SIGTERM"
+
+    runner.stopping, job.process = None, Child()
+    runner.active = [job]
+    runner.deadline = time.monotonic() - 1.0  # the deadline passed: the pool stops the child and waits for it
+    runner._pool([])
+    assert job.process.signals == [signal.SIGTERM] and not runner.active
+    assert any("--stop-after 60 s reached (SIGTERM): stopping; forwarded to 1 children" in line for line in lines)
+
+    saving = Child()
+    saving.poll = lambda: None  # still saving when the sitting's own SIGTERM reaches the runner ...
+    runner.active = [campaign.Job(key="coolman_s0", folder=tmp_path, phases=[], process=saving)]
+    runner._handle_signal(signal.SIGTERM, None)
+    assert saving.signals == [] and "not forwarded" in lines[-1]  # ... which keeps it from the child
+    runner._handle_signal(signal.SIGINT, None)  # Ctrl-C still reaches it: stop at once
+    assert saving.signals == [signal.SIGINT]
 
 
 def test_git_commit_commits_the_runs_results_folder_only(tmp_path):

@@ -11,6 +11,7 @@ interrupts) swap only the trainer for :func:`cheap_trainer` (``trainer=`` / ``--
 
 import contextlib
 import copy
+import csv
 import dataclasses
 import importlib.util
 import math
@@ -49,7 +50,7 @@ from sb3_coolman.tuning.storage import (
     snapshot_database,
     sqlite_url,
 )
-from sb3_coolman.tuning.study import _sampler_seed, check_study_settings, make_sampler
+from sb3_coolman.tuning.study import _sampler_seed, check_study_settings, make_sampler, trial_rows
 
 REPO_ROOT = Path(__file__).resolve().parent.parent
 TUNE = REPO_ROOT / "tuning" / "tune.py"
@@ -614,12 +615,21 @@ def test_summary_tables_plots_and_yaml(tmp_path):
     written = write_summary(study, CoolmanObjective(settings, trainer=cheap_trainer), tmp_path)
     lines = (tmp_path / "trials.csv").read_text().splitlines()
     assert lines[0].startswith("number,state,value,clip_range,k_neighbors,learning_rate") and len(lines) == 7
-    header = lines[0].split(",")
     # each trial records the CPU it ran on and what precision="auto" meant there (a study may span machines)
-    assert {line.split(",")[header.index("auto_precision")] for line in lines[1:]} == {auto_cpu_precision()}
+    with open(tmp_path / "trials.csv", newline="") as file:
+        assert {row["auto_precision"] for row in csv.DictReader(file)} == {auto_cpu_precision()}  # settings: the CPU
     assert all(trial.user_attrs["worker_machine"]["cpu"] == cpu_model_name() for trial in study.trials)
-    markdown = (tmp_path / "trials.md").read_text()
     best = study.best_trial
+    # a trial of an earlier version (no such attributes) and a retry not run yet (its original's attributes): blank
+    other = optuna.create_study(direction="maximize")
+    other.add_trial(best)
+    other.add_trial(optuna.trial.create_trial(params=best.params, distributions=best.distributions, value=0.0))
+    other.add_trial(optuna.trial.create_trial(params=best.params, distributions=best.distributions,
+                                              user_attrs=dict(best.user_attrs), state=TrialState.WAITING))
+    _, rows = trial_rows(other)
+    assert [(row["auto_precision"], row["worker_host"]) for row in rows] == [
+        (auto_cpu_precision(), best.user_attrs["worker_host"]), (None, None), (None, None)]
+    markdown = (tmp_path / "trials.md").read_text()
     assert markdown.splitlines()[6].startswith(f"| {best.number} | COMPLETE |")  # best first
     for name in ("param_importances", "optimization_history"):
         assert written[name].read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"

@@ -60,14 +60,17 @@ def auto_cpu_precision() -> str:
     return "fp32" if resolve_precision("auto", "cpu") is None else "bf16"
 
 
-def machine_summary() -> dict[str, Any]:
+def machine_summary(cuda: bool = True) -> dict[str, Any]:
     """
     What a run's numbers depend on here, for its records: the CPU, whether it has native bfloat16 (which decides
     what ``precision="auto"`` does on it), the cores and the torch build.
+
+    :param cuda: name the GPU, if there is one (this initialises CUDA in the process: pass ``False`` where the
+        process trains on the CPU).
     """
     return dict(cpu=cpu_model_name(), cpu_count=os.cpu_count(), native_bf16=cpu_has_native_bf16(),
-                auto_precision_cpu=auto_cpu_precision(), torch=th.__version__,
-                cuda=th.cuda.get_device_name(0) if th.cuda.is_available() else None)
+                auto_precision_cpu=auto_cpu_precision(), torch=str(th.__version__),
+                cuda=th.cuda.get_device_name(0) if cuda and th.cuda.is_available() else None)
 
 
 def resolve_precision(precision: str, device: Union[th.device, str]) -> Optional[th.dtype]:

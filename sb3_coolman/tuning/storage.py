@@ -69,6 +69,9 @@ WORKER_PID_ATTR = "worker_pid"
 #: Trial user attribute holding the worker's machine (``precision.machine_summary()``): a study continued on another
 #: machine mixes CPUs, and ``precision="auto"`` trains in bfloat16 on some and float32 on others.
 WORKER_MACHINE_ATTR = "worker_machine"
+#: Trial user attribute holding what ``precision="auto"`` trains the encoders in on the worker's device
+#: (``"bf16"``, ``"fp16"`` or ``"fp32"``).
+WORKER_PRECISION_ATTR = "auto_precision"
 
 _RDB_URL_PREFIXES = ("postgresql", "postgres", "mysql", "sqlite", "oracle", "mssql")
 

@@ -40,14 +40,16 @@ import optuna
 import yaml
 from optuna.study import MaxTrialsCallback
 from optuna.trial import FrozenTrial, TrialState
+from stable_baselines3.common.utils import get_device
 
-from sb3_coolman.common.precision import machine_summary
+from sb3_coolman.common.precision import machine_summary, precision_name, resolve_precision
 from sb3_coolman.tuning.objective import CoolmanObjective, ObjectiveSettings, Trainer
 from sb3_coolman.tuning.storage import (
     WORKER_ATTR,
     WORKER_HOST_ATTR,
     WORKER_MACHINE_ATTR,
     WORKER_PID_ATTR,
+    WORKER_PRECISION_ATTR,
     embedded_storage_path,
     make_retry_callback,
     make_storage,
@@ -324,7 +326,9 @@ def run_study(
     retry_callback = make_retry_callback(config.max_retry)
     token = uuid.uuid4().hex
     host = socket.gethostname()
-    machine = machine_summary()
+    device = get_device(settings.device)
+    machine = machine_summary(cuda=device.type == "cuda")
+    auto_precision = precision_name(resolve_precision("auto", device))
     study.sampler = make_sampler(
         config.sampler,
         _sampler_seed(settings.seed, len(study.get_trials(deepcopy=False)), config.storage is not None, token,
@@ -343,6 +347,7 @@ def run_study(
         trial.set_user_attr(WORKER_HOST_ATTR, host)
         trial.set_user_attr(WORKER_PID_ATTR, os.getpid())
         trial.set_user_attr(WORKER_MACHINE_ATTR, machine)
+        trial.set_user_attr(WORKER_PRECISION_ATTR, auto_precision)
         current_trial["number"] = trial.number
         try:
             value = objective(trial)
@@ -428,6 +433,8 @@ def trial_rows(study: optuna.Study) -> tuple[list[str], list[dict[str, Any]]]:
                "retry_of", "worker_host", "auto_precision", "note", "datetime_start"]
     rows = []
     for trial in trials:
+        # a retry waiting to run inherited its original's attributes: its worker and precision are not known yet
+        worker_attrs = {} if trial.state == TrialState.WAITING else trial.user_attrs
         duration = None
         if trial.datetime_start is not None and trial.datetime_complete is not None:
             duration = (trial.datetime_complete - trial.datetime_start).total_seconds()
@@ -443,9 +450,9 @@ def trial_rows(study: optuna.Study) -> tuple[list[str], list[dict[str, Any]]]:
             "last_evaluation": trial.intermediate_values[steps[-1]] if steps else None,
             "duration_s": None if duration is None else round(duration, 1),
             "retry_of": trial.system_attrs.get("failed_trial"),
-            "worker_host": trial.user_attrs.get(WORKER_HOST_ATTR),
-            # what precision="auto" trained the encoders in on the worker's CPU; none for trials of earlier versions
-            "auto_precision": trial.user_attrs.get(WORKER_MACHINE_ATTR, {}).get("auto_precision_cpu"),
+            "worker_host": worker_attrs.get(WORKER_HOST_ATTR),
+            # none for trials of earlier versions
+            "auto_precision": worker_attrs.get(WORKER_PRECISION_ATTR),
             "note": note,
             "datetime_start": trial.datetime_start.isoformat(timespec="seconds") if trial.datetime_start else None,
         })
@@ -483,7 +490,8 @@ def write_trials_tables(study: optuna.Study, folder: Union[str, Path]) -> tuple[
         "",
         f"{len(rows)} trials; value = mean reward (per agent and step, averaged over the evaluation battles) at the "
         "last evaluation (complete trials only). `auto_precision`: what `precision=\"auto\"` trained the encoders in "
-        "on the worker's CPU (bf16 with native bfloat16, else fp32; blank for trials from before it was recorded).",
+        "on the worker's device (bf16 on a CPU with native bfloat16 and on CUDA, else fp32; blank for trials from "
+        "before it was recorded and for retries not run yet).",
         "",
         "| " + " | ".join(md_columns) + " |",
         "|" + "|".join(" --- " for _ in md_columns) + "|",
