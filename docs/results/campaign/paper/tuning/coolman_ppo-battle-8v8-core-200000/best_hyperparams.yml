@@ -1,6 +1,6 @@
-# Best trial of Optuna study 'coolman_ppo-battle-8v8-core-200000': trial 8, mean reward 0.2368 (per agent and step, averaged over the evaluation battles)
+# Best trial of Optuna study 'coolman_ppo-battle-8v8-core-200000': trial 9, mean reward 0.4022 (per agent and step, averaged over the evaluation battles)
 # (after 200000 agent-steps; 5 evaluation battle(s), greedy actions, against 'dqn').
-# Tuned: clip_range, k_neighbors, learning_rate. Written 2026-12-20T12:39:28.
+# Tuned: clip_range, k_neighbors, learning_rate. Written 2026-12-20T12:43:25.
 # Train: python examples/train.py --algo coolman_ppo --env battle-8v8 -conf best_hyperparams.yml
 battle-8v8:
   n_envs: 4
@@ -11,13 +11,13 @@ battle-8v8:
   n_epochs: 4
   gamma: 0.96
   gae_lambda: 0.95
-  learning_rate: lin_0.00017948906305950994
-  clip_range: 0.11840259097281886
+  learning_rate: lin_0.001198345523333573
+  clip_range: 0.578541810490271
   ent_coef: 0.01
   vf_coef: 0.5
   max_grad_norm: 0.5
   tau: 0.01
-  policy_kwargs: dict(k_neighbors=6, n_channels=3, position_channels=(7, 8))
+  policy_kwargs: dict(k_neighbors=4, n_channels=3, position_channels=(7, 8))
   env_kwargs:
     n_agents: 8
     n_opponents: 8
