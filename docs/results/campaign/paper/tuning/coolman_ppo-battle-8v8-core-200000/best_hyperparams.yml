@@ -1,6 +1,6 @@
-# Best trial of Optuna study 'coolman_ppo-battle-8v8-core-200000': trial 9, mean reward 0.4022 (per agent and step, averaged over the evaluation battles)
+# Best trial of Optuna study 'coolman_ppo-battle-8v8-core-200000': trial 12, mean reward 0.4568 (per agent and step, averaged over the evaluation battles)
 # (after 200000 agent-steps; 5 evaluation battle(s), greedy actions, against 'dqn').
-# Tuned: clip_range, k_neighbors, learning_rate. Written 2026-12-20T12:49:23.
+# Tuned: clip_range, k_neighbors, learning_rate. Written 2026-12-20T12:50:30.
 # Train: python examples/train.py --algo coolman_ppo --env battle-8v8 -conf best_hyperparams.yml
 battle-8v8:
   n_envs: 4
@@ -11,8 +11,8 @@ battle-8v8:
   n_epochs: 4
   gamma: 0.96
   gae_lambda: 0.95
-  learning_rate: lin_0.001198345523333573
-  clip_range: 0.578541810490271
+  learning_rate: lin_0.0016977104718964792
+  clip_range: 0.2282170064581839
   ent_coef: 0.01
   vf_coef: 0.5
   max_grad_norm: 0.5
