@@ -57,7 +57,7 @@ def cpu_model_name() -> str:
 
 def auto_cpu_precision() -> str:
     """What ``precision="auto"`` trains the encoders in on this CPU: ``"bf16"`` or ``"fp32"``."""
-    return "fp32" if resolve_precision("auto", "cpu") is None else "bf16"
+    return precision_name(resolve_precision("auto", "cpu"))
 
 
 def machine_summary(cuda: bool = True) -> dict[str, Any]:
