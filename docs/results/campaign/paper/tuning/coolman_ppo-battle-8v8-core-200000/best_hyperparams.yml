@@ -1,6 +1,6 @@
 # Best trial of Optuna study 'coolman_ppo-battle-8v8-core-200000': trial 12, mean reward 0.4568 (per agent and step, averaged over the evaluation battles)
 # (after 200000 agent-steps; 5 evaluation battle(s), greedy actions, against 'dqn').
-# Tuned: clip_range, k_neighbors, learning_rate. Written 2026-12-20T14:42:24.
+# Tuned: clip_range, k_neighbors, learning_rate. Written 2026-12-20T14:42:25.
 # Train: python examples/train.py --algo coolman_ppo --env battle-8v8 -conf best_hyperparams.yml
 battle-8v8:
   n_envs: 4
