@@ -40,8 +40,9 @@ runs:
   - name: dgn
     label: DGN
     algo: dgn
-    threads: 2                    # both cores, alone: a 2M run takes about 2 h at the 2-thread rate on native bfloat16
-                                  # (282 agent-steps/s, 165 on one thread; AMD EPYC with AVX-512 BF16, 2026-12-20)
+    threads: 2                    # both cores, alone: a 2M run took 1.96 h on native bfloat16 (AMD EPYC with AVX-512
+                                  # BF16, session 9), about 3.4 h on a slower one of the same model (171 agent-steps/s
+                                  # sustained, session 11): it may span sittings, resumed on a kept machine
   - name: dqn
     label: DQN
     algo: dqn
@@ -77,7 +78,7 @@ runs:
   - name: dgn_nodeath
     label: DGN, deaths do not end returns
     algo: dgn
-    threads: 2                    # as the dgn entry: the only way a 2M DGN run fits a 3-hour sitting
+    threads: 2                    # as the dgn entry: the fastest way through a 2M DGN run
     env_kwargs:
       death_ends_return: false
   # --- Table 1: the 14 v 14 model, trained with K = 4 (coolman_ppo.yml's battle-14v14 entry) ----------------------
