@@ -41,8 +41,8 @@ runs:
     label: DGN
     algo: dgn
     threads: 2                    # both cores, alone: a 2M run took 1.96 h on native bfloat16 (AMD EPYC with AVX-512
-                                  # BF16, session 9), 1.9-3.4 h on the same model in session 11 (290 and 171
-                                  # agent-steps/s in two segments): it may span sittings, resumed on a kept machine
+                                  # BF16, session 9); dgn_s0 took 2.13 h on the same model in sessions 11-12 (171 to
+                                  # 290 agent-steps/s by segment): it may span sittings, resumed on a kept machine
   - name: dqn
     label: DQN
     algo: dqn
