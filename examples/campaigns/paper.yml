@@ -87,8 +87,8 @@ runs:
     algo: coolman_ppo
     env: battle-14v14
     n_timesteps: 4000000          # the preset's budget: about 570 battles of 500 steps x 14 agents
-    threads: 2                    # both cores, alone: at 8 v 8's bench_train rates (AVX2) 4M agent-steps take 2.6 h on one
-                                  # thread (433/s), 1.5 h on two (741/s)
+    threads: 2                    # both cores, alone: seed 0 took 3,436 s for 4M agent-steps (AMD EPYC with AVX-512 BF16,
+                                  # session 12); session 8's AVX2 CPU trained it at about 420 agent-steps/s (2.6 h)
 
 tuning:                           # K, the clip range and the learning rate (tuning/tune.py), then the tuned preset
   name: coolman_ppo-battle-8v8-core-200000   # tune.py's own name for this study
