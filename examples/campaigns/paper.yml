@@ -42,7 +42,8 @@ runs:
     algo: dgn
     threads: 2                    # both cores, alone: a 2M run took 1.96 h on native bfloat16 (AMD EPYC with AVX-512
                                   # BF16, session 9); dgn_s0 took 2.13 h on the same model in sessions 11-12 (171 to
-                                  # 290 agent-steps/s by segment): it may span sittings, resumed on a kept machine
+                                  # 290 agent-steps/s by segment), dgn_s1 2.55 h in sessions 12-13 (259/s alone in its
+                                  # second segment): it may span sittings, resumed on a kept machine
   - name: dqn
     label: DQN
     algo: dqn
