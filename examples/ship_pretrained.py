@@ -1,12 +1,14 @@
 """
 Ship a campaign's CoolMAN actor as package data (``sb3_coolman.pretrained.load(name)``, ``opponent="coolman"``).
 
-The best finished seed of the name's campaign entry, by its evaluation (``mean_reward`` of the 50 test battles with
-respawn unless told otherwise), is exported with :func:`sb3_coolman.pretrained.export_actor` into
-``sb3_coolman/envs/opponents/`` (actor only, at most 5 MB). Its spec records the run, seed, agent-steps and commit,
-the rule that picked it, its evaluation rows under both protocols and every candidate's value: picking the best of
-the seeds on the test battles is a selection, so the figures of Table 4 are the campaign's over-seed summaries, not
-the shipped actor's. ::
+The best seed of the name's campaign entry, by its committed evaluation (``mean_reward`` of the 50 test battles with
+respawn unless told otherwise; every evaluated seed counts, also one trained on another machine), is exported with
+:func:`sb3_coolman.pretrained.export_actor` into ``sb3_coolman/envs/opponents/`` (actor only, at most 5 MB). Its
+spec records the run, seed, agent-steps and commit, the rule that picked it, its evaluation rows under both protocols
+and every candidate's value: picking the best of the seeds on the test battles is a selection, so the figures of
+Table 4 are the campaign's over-seed summaries, not the shipped actor's. The model itself must be on this machine
+(the run folder, with its finished model); when the best seed's is not, nothing is written and ``--seed N`` ships
+one that is here, its spec still listing every seed. ::
 
     python examples/ship_pretrained.py examples/campaigns/paper.yml coolman-battle-8v8 --dry-run
     python examples/ship_pretrained.py examples/campaigns/paper.yml coolman-battle-8v8
@@ -47,21 +49,23 @@ def evaluation_rows(path: Path) -> list[dict[str, str]]:
 def candidates(campaign_module: Any, campaign: Any, entry: str, runs_dir: Path, results_dir: Path,
                metric: str, respawn: bool) -> list[dict[str, Any]]:
     """
-    The entry's finished, evaluated runs with the value that ranks them.
+    The entry's evaluated runs (an ``evaluation.csv`` in the results, wherever they trained) with the value that
+    ranks them, and whether each one's finished model is on this machine to be exported.
 
-    :return: one dict per run: ``spec``, ``run_dir``, ``value``, ``rows`` (its evaluation rows).
+    :return: one dict per run: ``spec``, ``run_dir``, ``value``, ``rows`` (its evaluation rows), ``here``.
     """
     found = []
     for spec in campaign.entry_runs(entry):
         run_dir = runs_dir / spec.run_id
         evaluation = results_dir / spec.run_id / "evaluation.csv"
-        if not (run_dir / campaign_module.DONE).is_file() or not evaluation.is_file():
+        if not evaluation.is_file():
             continue
         rows = evaluation_rows(evaluation)
         protocol = [row for row in rows if row["respawn"] == str(respawn)]
         if not protocol or metric not in protocol[0]:
             raise ValueError(f"{evaluation} has no {metric!r} row with respawn={respawn}.")
-        found.append(dict(spec=spec, run_dir=run_dir, value=float(protocol[0][metric]), rows=rows))
+        here = (run_dir / campaign_module.DONE).is_file() and campaign_module.has_final_model(spec, run_dir)
+        found.append(dict(spec=spec, run_dir=run_dir, value=float(protocol[0][metric]), rows=rows, here=here))
     return found
 
 
@@ -100,20 +104,30 @@ def main(argv: Optional[list[str]] = None) -> int:
                    else campaign_module.REPO_ROOT / "docs" / "results" / "campaign" / campaign.name)
     respawn = not args.no_respawn
     found = candidates(campaign_module, campaign, entry, runs_dir, results_dir, args.metric, respawn)
-    if args.seed is not None:
-        found = [candidate for candidate in found if candidate["spec"].seed == args.seed]
-    if not found:
-        print(f"Nothing to ship: no finished and evaluated run of {entry}"
-              + ("" if args.seed is None else f" at seed {args.seed}") + f" in {runs_dir} / {results_dir}.")
+    # every evaluated seed is a candidate and is recorded, also one whose model is on another machine: "the best"
+    # must not silently mean "the best of what this machine kept"
+    values = {candidate["spec"].seed: candidate["value"] for candidate in found}
+    here = {candidate["spec"].seed for candidate in found if candidate["here"]}
+    asked = found if args.seed is None else [candidate for candidate in found if candidate["spec"].seed == args.seed]
+    if not asked:
+        print(f"Nothing to ship: no evaluated run of {entry}" + ("" if args.seed is None else f" at seed {args.seed}")
+              + f" in {results_dir} (evaluated seeds: {sorted(values)}).")
         return 1
-    chosen = max(found, key=lambda candidate: candidate["value"])
+    chosen = max(asked, key=lambda candidate: candidate["value"])
     spec = chosen["spec"]
+    if not chosen["here"]:
+        available = {seed: round(values[seed], 4) for seed in sorted(here)}
+        rounded = {seed: round(value, 4) for seed, value in values.items()}
+        print(f"Cannot ship {spec.run_id}: it is the {'asked' if args.seed is not None else 'best'} seed of {entry} "
+              f"({args.metric} {chosen['value']:.4f}; by seed: {rounded}), but its finished model is not in "
+              f"{chosen['run_dir']}. Run this on the machine that trained it (or pass --runs-dir), or pass --seed N "
+              f"for a seed whose model is here: {available or 'none'}.")
+        return 1
     # the model the campaign evaluated (its evaluation: model final or best), which the recorded figures are of
     model_file = campaign_module.model_path(spec, chosen["run_dir"], campaign.evaluation["model"])
     protocol = "with respawn" if respawn else "without respawn"
     rule = (f"seed {args.seed}, as asked" if args.seed is not None else
-            f"the best {args.metric} {protocol} over the finished seeds of {entry}")
-    values = {candidate["spec"].seed: candidate["value"] for candidate in found}
+            f"the best {args.metric} {protocol} over the evaluated seeds of {entry}")
     print(f"{args.name}: {spec.run_id} ({rule}; {args.metric} by seed: {values}) from {model_file}")
     if args.dry_run:
         return 0

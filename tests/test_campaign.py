@@ -567,7 +567,7 @@ def test_git_commit_commits_the_runs_results_folder_only(tmp_path):
     assert git("log", "--format=%s").splitlines()[0] == "campaign tiny: scale t" and "A  other.txt" in git("status", "--short")
 
 
-def test_ship_pretrained_exports_the_best_finished_seed(tmp_path):
+def test_ship_pretrained_exports_the_best_finished_seed(tmp_path, capsys):
     from sb3_coolman import pretrained
     from sb3_coolman.coolman import CoolmanPPO
 
@@ -620,6 +620,18 @@ def test_ship_pretrained_exports_the_best_finished_seed(tmp_path):
         ship.MAX_WEIGHTS_BYTES = 5 * 1024 * 1024
     assert {path.name: path.read_bytes() for path in out.iterdir()} == shipped
     assert not list(tmp_path.glob("ship_*"))
+    # the best seed's model on another machine (its results committed, its run folder not here): nothing is written,
+    # the message names the seeds that are here; --seed 0 ships seed 0 and still records seed 1 as a candidate
+    shutil.rmtree(runs / "coolman_s1")
+    capsys.readouterr()
+    assert ship.main([*common, "--output-dir", str(out)]) == 1
+    message = capsys.readouterr().out
+    assert "Cannot ship coolman_s1" in message and "--seed N" in message and "{0: " in message
+    assert {path.name: path.read_bytes() for path in out.iterdir()} == shipped
+    assert ship.main([*common, "--output-dir", str(out), "--seed", "0"]) == 0
+    spec = json.loads((out / "coolman_battle_8v8.json").read_text())
+    assert spec["source"]["seed"] == 0 and set(spec["evaluation"]["candidates"]) == {"0", "1"}
+    assert spec["evaluation"]["candidates"]["1"] > spec["evaluation"]["candidates"]["0"]
 
 
 def load_tables_script():
