@@ -7,7 +7,7 @@ respawn unless told otherwise; every evaluated seed counts, also one trained on 
 spec records the run, seed, agent-steps and commit, the rule that picked it, its evaluation rows under both protocols
 and every candidate's value: picking the best of the seeds on the test battles is a selection, so the figures of
 Table 4 are the campaign's over-seed summaries, not the shipped actor's. The model itself must be on this machine
-(the run folder, with its finished model); when the best seed's is not, nothing is written and ``--seed N`` ships
+(the run folder, with the model the campaign evaluated); when the best seed's is not, nothing is written and ``--seed N`` ships
 one that is here, its spec still listing every seed. ::
 
     python examples/ship_pretrained.py examples/campaigns/paper.yml coolman-battle-8v8 --dry-run
@@ -50,9 +50,11 @@ def candidates(campaign_module: Any, campaign: Any, entry: str, runs_dir: Path, 
                metric: str, respawn: bool) -> list[dict[str, Any]]:
     """
     The entry's evaluated runs (an ``evaluation.csv`` in the results, wherever they trained) with the value that
-    ranks them, and whether each one's finished model is on this machine to be exported.
+    ranks them, and whether the model the campaign evaluated (its ``evaluation: model``, final or best) is on this
+    machine to be exported.
 
-    :return: one dict per run: ``spec``, ``run_dir``, ``value``, ``rows`` (its evaluation rows), ``here``.
+    :return: one dict per run: ``spec``, ``run_dir``, ``value``, ``rows`` (its evaluation rows), ``model`` (its path,
+        ``None`` without a train.py run folder here) and ``here``.
     """
     found = []
     for spec in campaign.entry_runs(entry):
@@ -64,8 +66,11 @@ def candidates(campaign_module: Any, campaign: Any, entry: str, runs_dir: Path, 
         protocol = [row for row in rows if row["respawn"] == str(respawn)]
         if not protocol or metric not in protocol[0]:
             raise ValueError(f"{evaluation} has no {metric!r} row with respawn={respawn}.")
-        here = (run_dir / campaign_module.DONE).is_file() and campaign_module.has_final_model(spec, run_dir)
-        found.append(dict(spec=spec, run_dir=run_dir, value=float(protocol[0][metric]), rows=rows, here=here))
+        model = (campaign_module.model_path(spec, run_dir, campaign.evaluation["model"])
+                 if campaign_module.train_folder(spec, run_dir) is not None else None)
+        here = (run_dir / campaign_module.DONE).is_file() and model is not None and model.is_file()
+        found.append(dict(spec=spec, run_dir=run_dir, value=float(protocol[0][metric]), rows=rows, model=model,
+                          here=here))
     return found
 
 
@@ -119,12 +124,12 @@ def main(argv: Optional[list[str]] = None) -> int:
         available = {seed: round(values[seed], 4) for seed in sorted(here)}
         rounded = {seed: round(value, 4) for seed, value in values.items()}
         print(f"Cannot ship {spec.run_id}: it is the {'asked' if args.seed is not None else 'best'} seed of {entry} "
-              f"({args.metric} {chosen['value']:.4f}; by seed: {rounded}), but its finished model is not in "
+              f"({args.metric} {chosen['value']:.4f}; by seed: {rounded}), but its evaluated model is not in "
               f"{chosen['run_dir']}. Run this on the machine that trained it (or pass --runs-dir), or pass --seed N "
               f"for a seed whose model is here: {available or 'none'}.")
         return 1
     # the model the campaign evaluated (its evaluation: model final or best), which the recorded figures are of
-    model_file = campaign_module.model_path(spec, chosen["run_dir"], campaign.evaluation["model"])
+    model_file = chosen["model"]
     protocol = "with respawn" if respawn else "without respawn"
     rule = (f"seed {args.seed}, as asked" if args.seed is not None else
             f"the best {args.metric} {protocol} over the evaluated seeds of {entry}")
