@@ -43,7 +43,8 @@ runs:
     threads: 2                    # both cores, alone: a 2M run took 1.96 h on native bfloat16 (AMD EPYC with AVX-512
                                   # BF16, session 9); dgn_s0 took 2.13 h on the same model in sessions 11-12 (171 to
                                   # 290 agent-steps/s by segment), dgn_s1 2.55 h in sessions 12-13 (259/s alone in its
-                                  # second segment): it may span sittings, resumed on a kept machine
+                                  # second segment), dgn_s2 2.71 h in sessions 13-14 (182/s alone in its last): it may
+                                  # span sittings, resumed on a kept machine
   - name: dqn
     label: DQN
     algo: dqn
