@@ -549,9 +549,15 @@ def model_path(spec: RunSpec, run_dir: Path, which: str = "final") -> Path:
     return folder / ("best_model.zip" if which == "best" else f"{spec.env}.zip")
 
 
+def find_model(spec: RunSpec, run_dir: Path, which: str = "final") -> Optional[Path]:
+    """:return: where a run's final or best model is (see :func:`model_path`), ``None`` without a train.py run folder."""
+    return model_path(spec, run_dir, which) if train_folder(spec, run_dir) is not None else None
+
+
 def has_final_model(spec: RunSpec, run_dir: Path) -> bool:
     """Whether a run's final model is on this machine."""
-    return train_folder(spec, run_dir) is not None and model_path(spec, run_dir).is_file()
+    model = find_model(spec, run_dir)
+    return model is not None and model.is_file()
 
 
 def evaluate_command(spec: RunSpec, run_dir: Path, evaluation: dict[str, Any], python: str) -> list[str]:

@@ -66,8 +66,7 @@ def candidates(campaign_module: Any, campaign: Any, entry: str, runs_dir: Path, 
         protocol = [row for row in rows if row["respawn"] == str(respawn)]
         if not protocol or metric not in protocol[0]:
             raise ValueError(f"{evaluation} has no {metric!r} row with respawn={respawn}.")
-        model = (campaign_module.model_path(spec, run_dir, campaign.evaluation["model"])
-                 if campaign_module.train_folder(spec, run_dir) is not None else None)
+        model = campaign_module.find_model(spec, run_dir, campaign.evaluation["model"])
         here = (run_dir / campaign_module.DONE).is_file() and model is not None and model.is_file()
         found.append(dict(spec=spec, run_dir=run_dir, value=float(protocol[0][metric]), rows=rows, model=model,
                           here=here))
