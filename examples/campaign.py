@@ -541,17 +541,20 @@ def train_command(spec: RunSpec, run_dir: Path, python: str, resume: Optional[Pa
     return [*command, "--num-threads", str(spec.threads), "--no-progress"]
 
 
-def model_path(spec: RunSpec, run_dir: Path, which: str = "final") -> Path:
-    """:return: the final (``<env>.zip``) or best model of a run."""
+def find_model(spec: RunSpec, run_dir: Path, which: str = "final") -> Optional[Path]:
+    """:return: where a run's final (``<env>.zip``) or best model is, ``None`` without a train.py run folder."""
     folder = train_folder(spec, run_dir)
     if folder is None:
-        raise FileNotFoundError(f"{run_dir} holds no train.py run folder.")
+        return None
     return folder / ("best_model.zip" if which == "best" else f"{spec.env}.zip")
 
 
-def find_model(spec: RunSpec, run_dir: Path, which: str = "final") -> Optional[Path]:
-    """:return: where a run's final or best model is (see :func:`model_path`), ``None`` without a train.py run folder."""
-    return model_path(spec, run_dir, which) if train_folder(spec, run_dir) is not None else None
+def model_path(spec: RunSpec, run_dir: Path, which: str = "final") -> Path:
+    """:return: the final or best model of a run (see :func:`find_model`); a run without a train.py folder is an error."""
+    model = find_model(spec, run_dir, which)
+    if model is None:
+        raise FileNotFoundError(f"{run_dir} holds no train.py run folder.")
+    return model
 
 
 def has_final_model(spec: RunSpec, run_dir: Path) -> bool:
