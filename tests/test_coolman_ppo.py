@@ -327,7 +327,7 @@ def test_rollouts_use_the_target_critic_and_the_loss_the_online_critic():
     with th.no_grad():
         before = policy.predict_values(obs)
         assert th.equal(policy.predict_online_values(obs), before), "the target starts as an exact copy"
-        policy.critic.heat_critic.value_head.bias += 1.0  # move the online critic only
+        policy.critic.head.value_head.bias += 1.0  # move the online critic only
         _, rollout_values, _ = policy(obs)
         assert th.equal(rollout_values, before) and th.equal(policy.predict_values(obs), before)
         online, _, _ = policy.evaluate_actions(obs, th.zeros(TOY_SLOTS))
@@ -443,7 +443,7 @@ def test_dead_slots_are_masked_out_of_the_critic_graph_and_both_losses():
         values = policy.predict_online_values(group).flatten()
         embeddings = policy.critic.latent_net(policy.critic.features_extractor(group[:2]))
         # (2, F) -> (1, 2, F): the two live agents as a group of two
-        pair_values = policy.critic.heat_critic(embeddings.view(1, 2, -1)).flatten()
+        pair_values = policy.critic.head(embeddings.view(1, 2, -1)).flatten()
     assert values[2] == 0.0
     assert th.allclose(values[:2], pair_values, atol=1e-6)
 

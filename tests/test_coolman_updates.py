@@ -47,7 +47,7 @@ def test_value_clip_is_around_the_online_critic_so_a_lagging_target_does_not_zer
     collect(model)
     # a target critic far from the online one: its old_values differ by much more than the clip range
     with th.no_grad():
-        model.policy.target_critic.heat_critic.value_head.bias.add_(100.0)
+        model.policy.target_critic.head.value_head.bias.add_(100.0)
     model.rollout_buffer.values += 100.0
     model.rollout_buffer.returns += 100.0
     model._store_online_values()
@@ -80,13 +80,13 @@ def test_value_clip_limits_the_online_values_around_their_collection_values():
 def test_k_set_on_the_policy_reaches_both_critics_and_survives_save_load(tmp_path):
     model = CoolmanPPO("MlpPolicy", toy_env(), policy_kwargs=dict(k_neighbors=1), **TOY)
     model.policy.k_neighbors = 2
-    assert model.policy.critic.heat_critic.k_neighbors == 2
-    assert model.policy.target_critic.heat_critic.k_neighbors == 2
+    assert model.policy.critic.head.k_neighbors == 2
+    assert model.policy.target_critic.head.k_neighbors == 2
     path = tmp_path / "k.zip"
     model.save(path)
     loaded = CoolmanPPO.load(path, env=toy_env(), device="cpu")
     assert loaded.policy.k_neighbors == 2
-    assert loaded.policy.target_critic.heat_critic.k_neighbors == 2
+    assert loaded.policy.target_critic.head.k_neighbors == 2
     assert loaded.policy._get_constructor_parameters()["k_neighbors"] == 2
     with pytest.raises(ValueError, match="positive int"):
         model.policy.k_neighbors = 0

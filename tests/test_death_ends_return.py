@@ -1,4 +1,5 @@
-"""With respawn, a unit's death ends its return: the vec env, the monitor, and every learner's targets."""
+"""The death rule (``death_ends_return=True``, with respawn a unit's death ends its return): the vec env, the monitor, and
+every learner's targets; and the default, the paper's reading, where it does not."""
 
 import numpy as np
 import pytest
@@ -25,7 +26,7 @@ def _rollout_deaths(vec_env, n_steps: int, seed: int = 0):
 
 
 def test_death_is_a_unit_end_and_the_battle_goes_on():
-    env = make_battle_vec_env(n_envs=2, seed=1, **BATTLE)
+    env = make_battle_vec_env(death_ends_return=True, n_envs=2, seed=1, **BATTLE)
     deaths = 0
     for dones, infos, _ in _rollout_deaths(env, 150):
         for slot, info in enumerate(infos):
@@ -42,6 +43,17 @@ def test_death_is_a_unit_end_and_the_battle_goes_on():
     assert deaths > 5, deaths
 
 
+def test_the_default_is_the_papers_reading_a_death_does_not_end_the_slot():
+    env = make_battle_vec_env(n_envs=2, seed=1, **BATTLE)
+    deaths = 0
+    for dones, infos, _ in _rollout_deaths(env, 150):
+        for slot, info in enumerate(infos):
+            if info["died"] and "battle" not in info:
+                deaths += 1
+                assert not dones[slot] and "unit_ended" not in info
+    assert deaths > 5
+
+
 def test_death_ends_return_false_keeps_the_slot_running():
     env = make_battle_vec_env(n_envs=2, seed=1, death_ends_return=False, **BATTLE)
     deaths = 0
@@ -54,7 +66,7 @@ def test_death_ends_return_false_keeps_the_slot_running():
 
 def test_monitor_episode_spans_the_whole_battle_through_deaths():
     battle = {**BATTLE, "max_cycles": 40}
-    env = make_battle_vec_env(n_envs=1, seed=2, **battle)
+    env = make_battle_vec_env(death_ends_return=True, n_envs=1, seed=2, **battle)
     records = _rollout_deaths(env, 41)
     rewards = np.stack([record[2] for record in records[:40]])
     deaths = sum(info["died"] for _, infos, _ in records for info in infos)
@@ -66,7 +78,7 @@ def test_monitor_episode_spans_the_whole_battle_through_deaths():
 
 
 def test_no_respawn_is_unchanged():
-    env = make_battle_vec_env(n_envs=1, seed=3, **{**BATTLE, "respawn": False})
+    env = make_battle_vec_env(death_ends_return=True, n_envs=1, seed=3, **{**BATTLE, "respawn": False})
     for dones, infos, _ in _rollout_deaths(env, 60):
         for slot, info in enumerate(infos):
             assert "unit_ended" not in info
@@ -111,7 +123,7 @@ def test_gae_return_at_a_death_step_is_its_own_reward(algo, death_ends_return):
 
 
 def test_dqn_td_target_is_terminal_at_death():
-    env = make_battle_vec_env(n_envs=1, seed=5, **BATTLE)
+    env = make_battle_vec_env(death_ends_return=True, n_envs=1, seed=5, **BATTLE)
     model = DQN("MlpPolicy", env, learning_starts=10_000, buffer_size=2_000, policy_kwargs=dict(net_arch=[16]), seed=0,
                 device="cpu")
     model.learn(300 * env.num_envs)
@@ -129,7 +141,7 @@ def test_dqn_td_target_is_terminal_at_death():
 
 
 def test_dgn_td_target_is_terminal_at_death():
-    env = make_battle_vec_env(n_envs=1, seed=6, **BATTLE)
+    env = make_battle_vec_env(death_ends_return=True, n_envs=1, seed=6, **BATTLE)
     small = dict(encoder_arch=[32], n_heads=2, head_dim=8, relation_dim=32)
     model = DGN("MlpPolicy", env, n_neighbors=2, learning_starts=10_000, buffer_size=3_000, policy_kwargs=small, seed=0,
                 device="cpu")

@@ -57,7 +57,7 @@ def test_slot_is_copy_times_n_agents_plus_agent():
 
 
 def test_alive_and_died_infos_with_respawn_when_deaths_do_not_end_returns():
-    # the paper's reading (death_ends_return=False); the default is in tests/test_death_ends_return.py
+    # the paper's reading (death_ends_return=False, the default); the death rule is in tests/test_death_ends_return.py
     vec_env = make_battle_vec_env(n_envs=2, seed=0, death_ends_return=False,
                                   **{**SMALL, "opponent": "scripted", "max_cycles": 30}, **ZERO_REWARDS)
     vec_env.reset()

@@ -27,9 +27,13 @@ runs:
   - name: coolman                 # examples/hyperparams/coolman_ppo.yml battle-8v8 (K = 2); also Figure 3b's K = 2
     label: CoolMAN (preset)
     algo: coolman_ppo
+    env_kwargs:
+      death_ends_return: true     # the death rule, as Table 4 was run (make_battle_vec_env's default is false)
   - name: coolman_tuned
     label: CoolMAN (tuned)
     algo: coolman_ppo
+    env_kwargs:
+      death_ends_return: true     # the death rule, as Table 4 was run (make_battle_vec_env's default is false)
     conf: examples/hyperparams/coolman_ppo_tuned.yml
     conf_hint: >-
       the tuned preset is written there by this campaign's tuning section, from its Optuna study's
@@ -37,6 +41,8 @@ runs:
   - name: ppo
     label: PPO
     algo: ppo
+    env_kwargs:
+      death_ends_return: true     # the death rule, as Table 4 was run (make_battle_vec_env's default is false)
   - name: dgn
     label: DGN
     algo: dgn
@@ -45,20 +51,28 @@ runs:
                                   # 290 agent-steps/s by segment), dgn_s1 2.55 h in sessions 12-13 (259/s alone in its
                                   # second segment), dgn_s2 2.71 h in sessions 13-14 (182/s alone in its last): it may
                                   # span sittings, resumed on a kept machine
+    env_kwargs:
+      death_ends_return: true     # the death rule, as Table 4 was run (make_battle_vec_env's default is false)
   - name: dqn
     label: DQN
     algo: dqn
+    env_kwargs:
+      death_ends_return: true     # the death rule, as Table 4 was run (make_battle_vec_env's default is false)
   # --- Figure 3b: K = 3, 4 (K = 2 is the coolman entry above, the preset's K) -------------------------------------
   - name: coolman_k3
     label: CoolMAN K=3
     algo: coolman_ppo
     hyperparams:
       policy_kwargs: "dict(k_neighbors=3, n_channels=3, position_channels=(7, 8))"
+    env_kwargs:
+      death_ends_return: true     # the death rule, as Table 4 was run (make_battle_vec_env's default is false)
   - name: coolman_k4
     label: CoolMAN K=4
     algo: coolman_ppo
     hyperparams:
       policy_kwargs: "dict(k_neighbors=4, n_channels=3, position_channels=(7, 8))"
+    env_kwargs:
+      death_ends_return: true     # the death rule, as Table 4 was run (make_battle_vec_env's default is false)
   # --- The death rule at the full budget: CoolMAN without it (a death does not end the unit's return) ----------------
   - name: coolman_nodeath
     label: CoolMAN, deaths do not end returns
@@ -89,6 +103,8 @@ runs:
     algo: coolman_ppo
     env: battle-14v14
     n_timesteps: 4000000          # the preset's budget: about 570 battles of 500 steps x 14 agents
+    env_kwargs:
+      death_ends_return: true     # the death rule, as Table 4 was run (make_battle_vec_env's default is false)
     threads: 2                    # both cores, alone: seed 0 took 3,436 s for 4M agent-steps (AMD EPYC with AVX-512 BF16,
                                   # session 12); session 8's AVX2 CPU trained it at about 420 agent-steps/s (2.6 h)
 

@@ -75,6 +75,9 @@ class GroupedRolloutBuffer(RolloutBuffer):
     :param gamma: discount factor
     :param n_envs: number of vec env slots (``n_copies * n_agents``)
     :param n_agents: agents per environment copy
+    :param whole_groups: minibatches of whole groups (``True``, what a critic that sees the group needs) or of single
+        samples shuffled over steps x slots as SB3's buffer does (``False``; only for a critic that sees each agent
+        alone, ``critic="local"``: its rows then are not groups)
     """
 
     alive_mask: np.ndarray
@@ -89,6 +92,7 @@ class GroupedRolloutBuffer(RolloutBuffer):
         gamma: float = 0.99,
         n_envs: int = 1,
         n_agents: int = 1,
+        whole_groups: bool = True,
     ):
         if n_agents < 1 or n_envs % n_agents != 0:
             raise ValueError(
@@ -96,6 +100,7 @@ class GroupedRolloutBuffer(RolloutBuffer):
                 "slots are read as copy * n_agents + agent. Pass the n_agents of the environment."
             )
         self.n_agents = n_agents
+        self.whole_groups = bool(whole_groups)
         self.n_copies = n_envs // n_agents
         super().__init__(buffer_size, observation_space, action_space, device, gae_lambda, gamma, n_envs)
 
@@ -207,6 +212,12 @@ class GroupedRolloutBuffer(RolloutBuffer):
                 self.__dict__[tensor] = self.swap_and_flatten(self.__dict__[tensor])
             self.generator_ready = True
 
+        if not self.whole_groups:
+            # SB3's order: single samples shuffled over steps x slots
+            indices = np.random.permutation(self.buffer_size * self.n_envs)
+            for start_idx in range(0, len(indices), batch_size):
+                yield self._get_samples(indices[start_idx : start_idx + batch_size])
+            return
         # CooLMAN: shuffle whole groups instead of single samples
         groups = group_flat_indices(self.buffer_size, self.n_copies, self.n_agents)
         group_order = np.random.permutation(len(groups))

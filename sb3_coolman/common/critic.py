@@ -16,6 +16,12 @@ from sb3_coolman.common.heat import (
     nearest_candidates,
 )
 
+#: Initial diffusion time of every channel: the kernel starts close to the identity (an agent's own weight 0.97 among 3
+#: to 8 agents) and learns how far to diffuse. At t = 1 it starts at half its own weight, and on MPE simple_spread that
+#: cost 3 points of return at N = 3 against SB3's PPO; t = 0.05 reached PPO's return there
+#: (benchmarks/results/mpe_critic/summary.md). The paper gives no value.
+DEFAULT_DIFFUSION_TIME = 0.05
+
 #: Learned diffusion times are capped here: beyond it e^-t underflows in the kernel's series, and the kernel has long
 #: since collapsed onto the Laplacian's null space (its spectrum lies in [0, 2]), so nothing is lost.
 _MAX_LOG_DIFFUSION_TIME = math.log(MAX_SERIES_TIME)
@@ -76,6 +82,47 @@ def _check_positive_int(value: int, name: str, allow_zero: bool = False) -> int:
         kind = "non-negative" if allow_zero else "positive"
         raise ValueError(f"{name} must be a {kind} int, got {value!r}.")
     return int(value)
+
+
+class LocalCritic(nn.Module):
+    r"""
+    Each agent's own value, :math:`V_i = w^T e_i + b`, with no information from its teammates: the value head of
+    parameter-shared independent PPO (SB3's ``value_net`` on the critic's latent), behind the same interface as
+    :class:`HeatDiffusedCritic`, so that CoolmanPPO with ``critic="local"`` differs from SB3's PPO only where
+    CoolmanPPO itself does (the target critic, whole-group minibatches).
+
+    Shapes:
+        - embeddings: (B, N, features_dim)
+        - mask: (B, N) bool or None (all live); positions: ignored
+        - output: values (B, N); 0 for dead agents
+
+    :param features_dim: size of the agents' embeddings e_i.
+    """
+
+    def __init__(self, features_dim: int) -> None:
+        super().__init__()
+        self.features_dim = _check_positive_int(features_dim, "features_dim")
+        self.value_head = nn.Linear(self.features_dim, 1)
+
+    def reset_parameters(self) -> None:
+        """Re-initialise the value head (as ``nn.Linear`` does)."""
+        self.value_head.reset_parameters()
+
+    def forward(
+        self, embeddings: th.Tensor, mask: Optional[th.Tensor] = None, positions: Optional[th.Tensor] = None
+    ) -> th.Tensor:
+        """
+        :param embeddings: the agents' encoded observations, (B, N, features_dim).
+        :param mask: which agents are live, (B, N) bool (``None``: all).
+        :param positions: unused (the local critic has no neighbours).
+        :return: the value V_i of each agent, (B, N).
+        """
+        if not isinstance(embeddings, th.Tensor) or embeddings.dim() != 3 or embeddings.shape[-1] != self.features_dim:
+            shape = tuple(embeddings.shape) if isinstance(embeddings, th.Tensor) else type(embeddings).__name__
+            raise ValueError(f"embeddings must be a tensor of shape (B, N, {self.features_dim}), got {shape}.")
+        # (B, N, F) -> (B, N, 1) -> (B, N)
+        values = self.value_head(embeddings).squeeze(-1)
+        return values if mask is None else th.where(mask, values, th.zeros_like(values))
 
 
 class HeatDiffusedCritic(nn.Module):
@@ -153,7 +200,7 @@ class HeatDiffusedCritic(nn.Module):
         features_dim: int,
         n_channels: int = 3,
         k_neighbors: int = 2,
-        diffusion_time: Union[float, Sequence[float]] = 1.0,
+        diffusion_time: Union[float, Sequence[float]] = DEFAULT_DIFFUSION_TIME,
         learn_diffusion_time: bool = True,
         max_dense_agents: int = 32,
         n_candidates: int = 8,
@@ -162,9 +209,11 @@ class HeatDiffusedCritic(nn.Module):
         hidden_dim: Optional[int] = None,
         attention_temperature: Optional[float] = None,
         activation_fn: Type[nn.Module] = nn.ReLU,
+        own_value_gate: bool = False,
     ) -> None:
         super().__init__()
         self.features_dim = _check_positive_int(features_dim, "features_dim")
+        self.own_value_gate = bool(own_value_gate)
         self.n_channels = _check_positive_int(n_channels, "n_channels")
         self.k_neighbors = k_neighbors
         self.max_dense_agents = _check_positive_int(max_dense_agents, "max_dense_agents", allow_zero=True)
@@ -205,6 +254,10 @@ class HeatDiffusedCritic(nn.Module):
         self.aggregate = nn.Linear(channels * self.message_dim, self.hidden_dim)
         self.activation = activation_fn()
         self.value_head = nn.Linear(features + self.hidden_dim, 1)
+        if self.own_value_gate:
+            # V_i = w^T e_i + b + g G(e_i, h_i), the gate g starting at 0: the critic starts as the local critic
+            self.own_value_head = nn.Linear(features, 1)
+            self.mixing_gate = nn.Parameter(th.zeros(()))
         self._last_attention_entropy: Optional[th.Tensor] = None
         self.reset_parameters()
 
@@ -247,6 +300,10 @@ class HeatDiffusedCritic(nn.Module):
             nn.init.uniform_(weight, -bound, bound)
         self.aggregate.reset_parameters()
         self.value_head.reset_parameters()
+        if self.own_value_gate:
+            self.own_value_head.reset_parameters()
+            with th.no_grad():
+                self.mixing_gate.zero_()
         with th.no_grad():
             self.log_diffusion_time.copy_(th.log(th.tensor(self._initial_diffusion_times)))
         self._last_attention_entropy = None
@@ -295,15 +352,29 @@ class HeatDiffusedCritic(nn.Module):
         flat_embeddings = embeddings.reshape(-1, self.features_dim)
         return flat_embeddings @ self.query_weight, flat_embeddings @ self.key_weight
 
-    def _aggregate_dense(self, embeddings: th.Tensor, queries: th.Tensor, keys: th.Tensor, mask: th.Tensor) -> th.Tensor:
+    def kernel(self, embeddings: th.Tensor, mask: Optional[th.Tensor] = None) -> th.Tensor:
         """
-        Dense path: all live teammates are candidates; one heat kernel per group and channel.
+        The kept heat kernel of every group and channel (eqs. 8-13 and 23, the dense path), for inspection: the
+        weights :math:`H^m_{ij}` that the forward pools embeddings with.
 
         Shapes:
-            - embeddings: (B, N, F); queries, keys: (M, B * N, da) from :meth:`_project`; mask: (B, N)
-            - output: (B * N, M, F), the heat-weighted sums of embeddings sum_j H^m_ij e_j, agent-major
+            - embeddings: (B, N, features_dim); mask: (B, N) bool or None (all live)
+            - output: (B, M, N, N); rows and columns of dead agents are 0
+
+        :param embeddings: the agents' encoded observations.
+        :param mask: which agents are live.
+        :return: the kernel after eq. 23.
         """
-        batch_size, n_agents, n_features = embeddings.shape
+        mask = self._check_inputs(embeddings, mask, None)
+        queries, keys = self._project(embeddings)
+        return self._dense_kernel(queries, keys, mask, *embeddings.shape[:2])
+
+    def _dense_kernel(self, queries: th.Tensor, keys: th.Tensor, mask: th.Tensor, batch_size: int, n_agents: int) -> th.Tensor:
+        """
+        Shapes:
+            - queries, keys: (M, B * N, da) from :meth:`_project`; mask: (B, N)
+            - output: (B, M, N, N), the kept kernel
+        """
         # (M, B * N, da) -> (M, B, N, da) -> (B, M, N, da): channels become a batch axis of the (N, N) graphs
         queries, keys = (
             x.view(self.n_channels, batch_size, n_agents, self.attention_dim).transpose(0, 1) for x in (queries, keys)
@@ -320,7 +391,18 @@ class HeatDiffusedCritic(nn.Module):
         time = self._diffusion_time()[:, None, None]
         # no mask needed: the masked softmax already gave dead agents zero rows and columns (no edges)
         kernel = _heat_kernel_unchecked(attention, time, None)
-        kernel = _top_k_unchecked(kernel, self.k_neighbors, channel_mask)
+        return _top_k_unchecked(kernel, self.k_neighbors, channel_mask)
+
+    def _aggregate_dense(self, embeddings: th.Tensor, queries: th.Tensor, keys: th.Tensor, mask: th.Tensor) -> th.Tensor:
+        """
+        Dense path: all live teammates are candidates; one heat kernel per group and channel.
+
+        Shapes:
+            - embeddings: (B, N, F); queries, keys: (M, B * N, da) from :meth:`_project`; mask: (B, N)
+            - output: (B * N, M, F), the heat-weighted sums of embeddings sum_j H^m_ij e_j, agent-major
+        """
+        batch_size, n_agents, n_features = embeddings.shape
+        kernel = self._dense_kernel(queries, keys, mask, batch_size, n_agents)
         # sum_j H^m_ij e_j as one matmul per group with the channels' rows stacked agent-major, so that the result is
         # already (B * N, M, F): (B, M, N, N) -> (B, N, M, N), a copy of the small kernel -> (B, N * M, N);
         # (B, N * M, N) @ (B, N, F) -> (B, N * M, F) -> (B * N, M, F). A (B, M, N, N) @ (B, 1, N, F) broadcast
@@ -498,4 +580,7 @@ class HeatDiffusedCritic(nn.Module):
         hidden = self.activation(self._hidden_pre_activation(pooled)).view(*embeddings.shape[:2], self.hidden_dim)
         # V_i = G(e_i, h_i): (B, N, F + hidden) -> (B, N, 1) -> (B, N)
         values = self.value_head(th.cat([embeddings, hidden], dim=-1)).squeeze(-1)
+        if self.own_value_gate:
+            # (B, N, F) -> (B, N, 1) -> (B, N)
+            values = self.own_value_head(embeddings).squeeze(-1) + self.mixing_gate * values
         return th.where(mask, values, th.zeros_like(values))

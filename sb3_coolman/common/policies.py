@@ -23,7 +23,7 @@ from stable_baselines3.common.torch_layers import BaseFeaturesExtractor, Flatten
 from stable_baselines3.common.type_aliases import PyTorchObs, Schedule
 from torch import nn
 
-from sb3_coolman.common.critic import HeatDiffusedCritic
+from sb3_coolman.common.critic import DEFAULT_DIFFUSION_TIME, HeatDiffusedCritic, LocalCritic
 from sb3_coolman.common.precision import autocast, encode, float32_region, with_fast_adam
 from sb3_coolman.common.torch_layers import GridCNN
 
@@ -43,6 +43,11 @@ def observation_alive_mask(observations: th.Tensor) -> th.Tensor:
     return observations.reshape(observations.shape[0], -1).ne(0).any(dim=1)
 
 
+#: The critics a :class:`CoolmanActorCriticPolicy` can have (``critic=...``): the heat-diffused critic of the paper,
+#: and each agent's own value (parameter-shared IPPO's), the baseline that tells what the mixing adds.
+CRITICS: dict[str, type[nn.Module]] = {"heat": HeatDiffusedCritic, "local": LocalCritic}
+
+
 class _ParameterGroups(NamedTuple):
     """The parameters of a :class:`CoolmanActorCriticPolicy`'s three networks (the target critic's are not trained)."""
 
@@ -53,7 +58,8 @@ class _ParameterGroups(NamedTuple):
 
 class GroupCritic(nn.Module):
     """
-    The critic of one agent group: encoder -> value MLP -> :class:`~sb3_coolman.common.critic.HeatDiffusedCritic`.
+    The critic of one agent group: encoder -> value MLP -> a group critic (:data:`CRITICS`: by default the
+    :class:`~sb3_coolman.common.critic.HeatDiffusedCritic`).
 
     Input rows are in slot order for whole groups (``n_groups * n_agents`` rows, row ``g * n_agents + a`` is agent
     ``a`` of group ``g``, which is SB3's vec env order for slots ``copy * n_agents + agent``); the module regroups
@@ -68,18 +74,18 @@ class GroupCritic(nn.Module):
 
     :param features_extractor: the critic's observation encoder (its own, or the actor's when shared)
     :param latent_net: layers between the encoder and the heat-diffused critic (may be empty)
-    :param heat_critic: the heat-diffused critic over the group's embeddings
+    :param head: the group critic over the group's embeddings, ``(B, N, F) -> (B, N)`` values
     :param n_agents: agents per group
     """
 
-    def __init__(
-        self, features_extractor: BaseFeaturesExtractor, latent_net: nn.Module, heat_critic: HeatDiffusedCritic, n_agents: int
-    ):
+    def __init__(self, features_extractor: BaseFeaturesExtractor, latent_net: nn.Module, head: nn.Module, n_agents: int):
         super().__init__()
         self.features_extractor = features_extractor
         self.latent_net = latent_net
-        self.heat_critic = heat_critic
+        self.head = head
         self.n_agents = n_agents
+        # checkpoints written before the critic option name the head "heat_critic"
+        self._register_load_state_dict_pre_hook(_rename_heat_critic_keys)
         #: autocast dtype of the encoder (None: float32); a run-time setting, not a parameter
         self.encoder_dtype: Optional[th.dtype] = None
 
@@ -111,9 +117,16 @@ class GroupCritic(nn.Module):
             if positions is not None:
                 # (n_groups * n_agents, 2) -> (n_groups, n_agents, 2)
                 positions = positions.view(n_groups, self.n_agents, 2)
-            values = self.heat_critic(embeddings, mask, positions)
+            values = self.head(embeddings, mask, positions)
         # (n_groups, n_agents) -> (n_groups * n_agents,): back to slot order
         return values.reshape(n_rows)
+
+
+def _rename_heat_critic_keys(state_dict: dict, prefix: str, *args: Any) -> None:
+    """Load-state-dict pre-hook: ``<prefix>heat_critic.*`` (older checkpoints) -> ``<prefix>head.*``."""
+    old = prefix + "heat_critic."
+    for key in [key for key in state_dict if key.startswith(old)]:
+        state_dict[prefix + "head." + key[len(old) :]] = state_dict.pop(key)
 
 
 def _split_net_arch(net_arch: Union[list[int], dict[str, list[int]]]) -> tuple[list[int], list[int]]:
@@ -148,6 +161,9 @@ class CoolmanActorCriticPolicy(ActorCriticPolicy):
     :param action_space: one agent's action space (``Discrete`` or ``MultiDiscrete`` for CoolmanPPO)
     :param lr_schedule: learning rate schedule (could be constant)
     :param n_agents: agents per group (per env copy)
+    :param critic: which group critic (:data:`CRITICS`): ``"heat"`` (the paper's heat-diffused critic) or ``"local"``
+        (each agent's own value from its own observation: parameter-shared IPPO's critic; the heat options below
+        are then unused)
     :param k_neighbors: neighbourhood size K of the heat kernel (eq. 23; Table 2: 2)
     :param n_channels: number of heat channels M (Table 3: 3)
     :param diffusion_time: initial diffusion time t of the heat kernel (one for all channels, or one per channel)
@@ -186,9 +202,10 @@ class CoolmanActorCriticPolicy(ActorCriticPolicy):
         action_space: spaces.Space,
         lr_schedule: Schedule,
         n_agents: int = 1,
+        critic: str = "heat",
         k_neighbors: int = 2,
         n_channels: int = 3,
-        diffusion_time: Union[float, Sequence[float]] = 1.0,
+        diffusion_time: Union[float, Sequence[float]] = DEFAULT_DIFFUSION_TIME,
         learn_diffusion_time: bool = True,
         max_dense_agents: int = 32,
         n_candidates: int = 8,
@@ -221,6 +238,9 @@ class CoolmanActorCriticPolicy(ActorCriticPolicy):
                 f"CoolmanActorCriticPolicy needs a Box observation space (dead agents are all-zero observations), got "
                 f"{observation_space}; flatten Dict/Tuple observations first (gymnasium.wrappers.FlattenObservation)."
             )
+        if critic not in CRITICS:
+            raise ValueError(f"Unknown critic {critic!r}; choose one of {sorted(CRITICS)} (policy_kwargs=dict(critic=...)).")
+        self.critic_name = critic
         self.n_agents = int(n_agents)
         self.position_channels = None if position_channels is None else tuple(int(c) for c in position_channels)
         if self.position_channels is not None:
@@ -230,7 +250,7 @@ class CoolmanActorCriticPolicy(ActorCriticPolicy):
                     f"position_channels must be two channel indices of the observation's last axis (size {n_last}), "
                     f"got {position_channels!r}."
                 )
-        if self.n_agents > max_dense_agents and self.position_channels is None:
+        if critic == "heat" and self.n_agents > max_dense_agents and self.position_channels is None:
             raise ValueError(
                 f"n_agents = {self.n_agents} is above max_dense_agents = {max_dense_agents}: the critic's large-group "
                 "path picks neighbours by position. Pass policy_kwargs=dict(position_channels=(x_channel, y_channel)) "
@@ -277,7 +297,8 @@ class CoolmanActorCriticPolicy(ActorCriticPolicy):
         data.update(
             dict(
                 n_agents=self.n_agents,
-                k_neighbors=self.critic.heat_critic.k_neighbors,
+                critic=self.critic_name,
+                k_neighbors=self.k_neighbors,
                 n_channels=options["n_channels"],
                 diffusion_time=options["diffusion_time"],
                 learn_diffusion_time=options["learn_diffusion_time"],
@@ -323,8 +344,11 @@ class CoolmanActorCriticPolicy(ActorCriticPolicy):
             critic_layers += [nn.Linear(last_dim, layer_dim), self.activation_fn()]
             last_dim = layer_dim
         critic_encoder = self.features_extractor if self.share_features_extractor else self.vf_features_extractor
-        heat_critic = HeatDiffusedCritic(last_dim, **self.heat_critic_kwargs)
-        self.critic = GroupCritic(critic_encoder, nn.Sequential(*critic_layers), heat_critic, self.n_agents)
+        if self.critic_name == "heat":
+            head: nn.Module = HeatDiffusedCritic(last_dim, **self.heat_critic_kwargs)
+        else:
+            head = LocalCritic(last_dim)
+        self.critic = GroupCritic(critic_encoder, nn.Sequential(*critic_layers), head, self.n_agents)
 
         if self.ortho_init:
             # Values from stable-baselines, as in SB3's ActorCriticPolicy; the heat critic keeps its own init
@@ -334,6 +358,12 @@ class CoolmanActorCriticPolicy(ActorCriticPolicy):
                 self.action_net: 0.01,
                 self.critic.latent_net: np.sqrt(2),
             }
+            if isinstance(self.critic.head, LocalCritic):
+                # CooLMAN: the local critic's head is SB3's value_net, initialised as SB3 does
+                module_gains[self.critic.head] = 1.0
+            elif getattr(self.critic.head, "own_value_gate", False):
+                # CooLMAN: the heat critic's own-value head too (the critic starts as the local one)
+                module_gains[self.critic.head.own_value_head] = 1.0
             if not self.share_features_extractor:
                 module_gains[self.vf_features_extractor] = np.sqrt(2)
             for module, gain in module_gains.items():
@@ -382,14 +412,24 @@ class CoolmanActorCriticPolicy(ActorCriticPolicy):
     @property
     def k_neighbors(self) -> int:
         """Neighbourhood size K of eq. 23, the same in the critic and the target critic."""
-        return self.critic.heat_critic.k_neighbors
+        if isinstance(self.critic.head, HeatDiffusedCritic):
+            return self.critic.head.k_neighbors
+        return self.heat_critic_kwargs["k_neighbors"]
 
     @k_neighbors.setter
     def k_neighbors(self, value: int) -> None:
-        # both critics at once: the target critic gives every GAE value, and save() writes the critic's K
-        self.critic.heat_critic.k_neighbors = value
-        self.target_critic.heat_critic.k_neighbors = value
-        self.heat_critic_kwargs["k_neighbors"] = self.critic.heat_critic.k_neighbors
+        if isinstance(self.critic.head, HeatDiffusedCritic):
+            # both critics at once: the target critic gives every GAE value, and save() writes the critic's K
+            self.critic.head.k_neighbors = value
+            self.target_critic.head.k_neighbors = value
+            value = self.critic.head.k_neighbors
+        self.heat_critic_kwargs["k_neighbors"] = value
+
+    @property
+    def heat_critic(self) -> Optional[HeatDiffusedCritic]:
+        """The online critic's :class:`~sb3_coolman.common.critic.HeatDiffusedCritic` (``None`` with another critic)."""
+        head = self.critic.head
+        return head if isinstance(head, HeatDiffusedCritic) else None
 
     def _parameter_groups(self) -> "_ParameterGroups":
         """
@@ -462,7 +502,8 @@ class CoolmanActorCriticPolicy(ActorCriticPolicy):
         :param obs: raw (not preprocessed) observations
         :return: positions, or ``None``
         """
-        if self.position_channels is None or self.n_agents <= self.critic.heat_critic.max_dense_agents:
+        heat_critic = self.heat_critic
+        if self.position_channels is None or heat_critic is None or self.n_agents <= heat_critic.max_dense_agents:
             return None
         # (n_rows, H, W, C) -> (n_rows, H, W, 2) -> (n_rows, H * W, 2) -> mean over the constant plane -> (n_rows, 2)
         planes = obs[..., list(self.position_channels)].float()

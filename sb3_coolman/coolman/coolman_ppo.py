@@ -258,6 +258,13 @@ class CoolmanPPO(CheckedLoadMixin, PPO):
                 f"CoolmanPPO's policy must be 'CnnPolicy', 'MlpPolicy' or a subclass of CoolmanActorCriticPolicy, got "
                 f"{self.policy_class}."
             )
+        critic = self.policy_kwargs.get("critic", "heat")
+        if self.rollout_buffer_kwargs.get("whole_groups", True) is False and critic != "local":
+            raise ValueError(
+                f"rollout_buffer_kwargs whole_groups=False shuffles single samples, but the {critic!r} critic needs "
+                "whole (step, copy) groups in each minibatch: keep whole_groups=True, or pass "
+                "policy_kwargs=dict(critic='local') (each agent's own value)."
+            )
 
     @staticmethod
     def _env_n_agents(env: Any) -> Optional[int]:
@@ -635,7 +642,8 @@ class CoolmanPPO(CheckedLoadMixin, PPO):
                     # CooLMAN: the actor has stopped (target_kl): the critic alone
                     values = self.policy.predict_online_values(rollout_data.observations)
                 values = values.flatten()
-                attention_entropy = self.policy.critic.heat_critic.last_attention_entropy
+                heat_critic = self.policy.heat_critic
+                attention_entropy = None if heat_critic is None else heat_critic.last_attention_entropy
                 if attention_entropy is not None:
                     attention_entropies.append(attention_entropy)
 
@@ -803,7 +811,9 @@ class CoolmanPPO(CheckedLoadMixin, PPO):
         :param attention_entropies: the critic's attention entropy after each minibatch
         :param online_values: the online critic's values of that minibatch, from its last forward (saves a pass)
         """
-        for channel, diffusion_time in enumerate(self.policy.critic.heat_critic.diffusion_times.cpu().tolist()):
+        heat_critic = self.policy.heat_critic
+        diffusion_times = [] if heat_critic is None else heat_critic.diffusion_times.cpu().tolist()
+        for channel, diffusion_time in enumerate(diffusion_times):
             self.logger.record(f"train/diffusion_time_{channel}", diffusion_time)
         if attention_entropies:
             self.logger.record("train/attention_entropy", float(np.mean(attention_entropies)))

@@ -21,15 +21,17 @@ Conventions:
   dead slot as a zero-reward, zero-observation continuation; CooLMAN reads ``alive``/the zero observation).
   SuperSuit's ``black_death_v3`` is not used: it segfaults the engine at the time limit; the black death is
   :class:`~sb3_coolman.envs.parallel_vec_env.ParallelVecEnv`'s, the one every PettingZoo env gets.
-- ``respawn=True`` with ``death_ends_return=True`` (the default): the step a unit dies is terminal for that unit's
+- ``respawn=True`` with ``death_ends_return=False`` (the default, the paper's reading: a unit is "replaced with another
+  new agent with the same memory", as in DGN's reference code): a death costs the dead penalty and the slot's return
+  goes on through the replacement.
+- ``respawn=True`` with ``death_ends_return=True`` (the death rule, an option): the step a unit dies is terminal for that unit's
   return. The slot reports ``done=True``, ``infos[i]["unit_ended"] = True``, ``TimeLimit.truncated = False`` and an
   all-zero ``terminal_observation`` (the unit is dead), while the returned observation is already its replacement's
   first view: the replacement starts a new trajectory in the same slot, and the battle goes on. So every learner that
   reads ``dones`` (SB3 PPO and DQN, CoolmanPPO, DGN) stops the dying unit's return there instead of bootstrapping
   it from the replacement's view (dying would otherwise cost only the -0.01 dead penalty). The battle's end is told
-  by ``infos[i]["battle"]``, not by ``done`` alone; :class:`BattleVecMonitor` records battles, not units.
-  ``death_ends_return=False`` gives the paper's reading ("replaced with another new agent with the same memory", as
-  DGN's reference code): a death only costs the dead penalty and the slot's return goes on.
+  by ``infos[i]["battle"]``, not by ``done`` alone; :class:`BattleVecMonitor` records battles, not units. Trained
+  with this rule every learner turns passive (docs/DEVIATIONS.md), so it is not the default.
 - At the end of a copy's episode every slot of that copy gets ``infos[i]["battle"]`` (see
   :meth:`BattleEnv.battle_stats`), ``done=True``, ``infos[i]["terminal_observation"]`` (the last observation; the
   returned one is already the next episode's first, as SB3 wants) and ``infos[i]["TimeLimit.truncated"]``: True when
@@ -132,7 +134,7 @@ class BattleVecEnv(VecEnvWrapper):
     """
 
     def __init__(
-        self, venv: ParallelVecEnv, respawn: bool = False, death_ends_return: bool = True, batch_opponents: bool = True
+        self, venv: ParallelVecEnv, respawn: bool = False, death_ends_return: bool = False, batch_opponents: bool = True
     ) -> None:
         super().__init__(venv)
         for name, value in (("death_ends_return", death_ends_return), ("batch_opponents", batch_opponents)):
@@ -262,7 +264,7 @@ def make_battle_vec_env(
     n_envs: int = 4,
     seed: Optional[int] = None,
     monitor: bool = True,
-    death_ends_return: bool = True,
+    death_ends_return: bool = False,
     batch_opponents: bool = True,
     **battle_kwargs: Any,
 ) -> VecEnv:
@@ -273,9 +275,10 @@ def make_battle_vec_env(
     :param n_envs: battle copies.
     :param seed: seed of the first reset (copy ``c`` gets ``seed + c``); ``None`` draws fresh entropy per copy.
     :param monitor: wrap in :class:`BattleVecMonitor` (battle reward/length per slot in ``infos[i]["episode"]``).
-    :param death_ends_return: with ``respawn=True``, a unit's death ends its return (``done`` for that slot, no
-        bootstrap from the replacement; see the module docstring). ``False``: the paper's reading, the slot's return
-        runs through deaths. No effect without respawn, where a dead unit's slot stays dead.
+    :param death_ends_return: with ``respawn=True``, ``False`` (default) is the paper's reading: the slot's return
+        runs through deaths. ``True``, the death rule: a unit's death ends its return (``done`` for that slot, no
+        bootstrap from the replacement; see the module docstring). No effect without respawn, where a dead unit's
+        slot stays dead.
     :param batch_opponents: one opponent call per step for all copies (see :class:`BattleVecEnv`); ``False``: one per
         copy.
     :param battle_kwargs: :class:`BattleEnv` arguments (``n_agents``, ``n_opponents``, ``map_size``, ``max_cycles``,
