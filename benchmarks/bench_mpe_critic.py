@@ -119,7 +119,7 @@ def _truncation_is_terminal_class():
     return TruncationIsTerminal
 
 
-def TruncationIsTerminal(env):  # noqa: N802 (a class made on first use, so that importing the module needs no SB3)
+def TruncationIsTerminal(env):  # a class made on first use, so that importing the module needs no SB3
     return _truncation_is_terminal_class()(env)
 
 

@@ -8,6 +8,12 @@ like the paper's Table 4 (one column per model) and saves one CSV row per model.
         logs/dgn/battle-8v8_1/best_model.zip logs/dqn/battle-8v8_1/best_model.zip random --n-episodes 50
     python examples/evaluate.py --algo coolman_ppo --env battle-8v8 --load-best --opponent scripted --csv eval.csv
 
+With ``--ladder`` (optionally a version, default ``v1``) every model plays every opponent of the opponent ladder
+(:func:`sb3_coolman.envs.evaluate_ladder`: random, scripted charge, focus fire, formation, the DQN team and two
+epsilon-greedy versions of it, the shipped CoolMAN) in respawn battles, and gets one ladder score with its interval:
+
+    python examples/evaluate.py --models logs/coolman_ppo/battle-8v8_1/best_model.zip random --ladder --n-episodes 20
+
 Every model plays the battle of ``--env`` (its registered settings, changed with ``--env-kwargs`` / ``--opponent``),
 so the columns are comparable. ``random`` as a model is a uniformly random team (a reference column). Battles are
 without respawn by default (a team can be wiped out); ``--respawn`` plays them as in training.
@@ -68,6 +74,10 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--confidence", type=float, default=0.95, help="coverage of the intervals")
     parser.add_argument("--csv", default="evaluation.csv", help="CSV output path (default: evaluation.csv)")
     parser.add_argument("--device", default="cpu", help="torch device (default: cpu)")
+    parser.add_argument("--ladder", nargs="?", const="v1", default=None, metavar="VERSION",
+                        help="play every opponent of the ladder (default version v1) with respawn; --opponent, "
+                             "--respawn and --both-protocols do not apply; writes <csv stem>_ladder.json too")
+    parser.add_argument("--ladder-opponents", nargs="+", default=None, help="only these opponents of the ladder")
     return parser
 
 
@@ -170,12 +180,25 @@ def main(argv: Optional[list[str]] = None) -> Path:
     args = parser.parse_args(argv)
     if args.n_episodes < 1 or args.n_envs < 1:
         parser.error("--n-episodes and --n-envs must be at least 1")
+    if args.ladder is not None:
+        from sb3_coolman.envs import get_ladder
+
+        try:
+            get_ladder(args.ladder, args.ladder_opponents)
+        except ValueError as error:
+            parser.error(str(error))
+        if args.opponent is not None or args.respawn or args.both_protocols:
+            parser.error(
+                "--ladder plays every ladder opponent with respawn: leave out --opponent, --respawn and --both-protocols"
+            )
     models = resolve_models(parser, args)
     env_kwargs = get_env_kwargs(args.env)
     env_kwargs.update(args.env_kwargs)
     if args.opponent is not None:
         env_kwargs["opponent"] = args.opponent
     env_kwargs.pop("respawn", None)  # set by --respawn
+    if args.ladder is not None:
+        return evaluate_on_ladder(models, args, env_kwargs)
     protocols = (True, False) if args.both_protocols else (bool(args.respawn),)
     print(f"Battle: {env_kwargs}, respawn={list(protocols)}, {args.n_episodes} episodes per model")
 
@@ -196,6 +219,35 @@ def main(argv: Optional[list[str]] = None) -> Path:
         print(markdown_table(labels, all_results))
     csv_path = write_csv(Path(args.csv), rows)
     print(f"\nCSV: {csv_path}")
+    return csv_path
+
+
+def evaluate_on_ladder(models: list[tuple[str, Optional[Path], str]], args: argparse.Namespace,
+                       env_kwargs: dict[str, Any]) -> Path:
+    """Every model against every ladder opponent: a table per model, one CSV row per (model, opponent), and a JSON."""
+    import json
+
+    from sb3_coolman.envs import evaluate_ladder, format_ladder
+    from sb3_coolman.zoo.models import replace_atomically
+
+    env_kwargs = {key: value for key, value in env_kwargs.items() if key != "opponent"}
+    rows, summaries = [], []
+    for algo, path, label in models:
+        model = "random" if path is None else get_algo_class(algo).load(path, device=args.device)
+        results = evaluate_ladder(model, args.ladder, args.ladder_opponents, n_episodes=args.n_episodes,
+                                  deterministic=not args.stochastic, seed=args.seed, n_envs=args.n_envs,
+                                  confidence=args.confidence, **env_kwargs)
+        print(f"\n{label}:\n\n{format_ladder(results)}")
+        for row in results["opponents"]:
+            row["hits_total"] = row["hits"] * row["n_episodes"]
+            row["expired_total"] = row["expired"] * row["n_episodes"]
+            rows.append(csv_row(label, algo, str(path or "random"), args.env, row))
+        summaries.append(dict(label=label, algo=algo, model=str(path or "random"), env=args.env, **results))
+    csv_path = Path(args.csv)
+    replace_atomically(csv_path, lambda temporary: write_csv(temporary, rows))
+    json_path = csv_path.with_name(f"{csv_path.stem}_ladder.json")
+    replace_atomically(json_path, lambda temporary: temporary.write_text(json.dumps(summaries, indent=1, default=float)))
+    print(f"\nCSV: {csv_path}\nLadder results: {json_path}")
     return csv_path
 
 

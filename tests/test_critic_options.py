@@ -64,7 +64,7 @@ def test_local_critic_with_sample_shuffling_trains_saves_and_loads(tmp_path):
 
 
 def test_sample_shuffling_is_refused_for_a_critic_that_sees_the_group():
-    with pytest.raises(ValueError, match="whole_groups=False.*critic='local'"):
+    with pytest.raises(ValueError, match=r"whole_groups=False.*critic='local'"):
         make_model(rollout_buffer_kwargs=dict(whole_groups=False))
 
 

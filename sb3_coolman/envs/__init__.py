@@ -11,6 +11,7 @@ from sb3_coolman.envs.battle import (
     side_capacity,
 )
 from sb3_coolman.envs.cooperative import TeammateBitsVecEnv
+from sb3_coolman.envs.ladder import DEFAULT_LADDER, LADDER_OPPONENTS, LADDERS, evaluate_ladder, format_ladder, get_ladder
 from sb3_coolman.envs.opponents import (
     OPPONENT_REGISTRY,
     Opponent,
@@ -29,10 +30,17 @@ from sb3_coolman.envs.parallel_vec_env import (
     magent_position_channels,
     make_parallel_vec_env,
 )
+from sb3_coolman.envs.tactics import EpsilonGreedyOpponent, FocusFireOpponent, FormationOpponent
 from sb3_coolman.envs.vec_env import BattleVecEnv, BattleVecMonitor, BlackDeathWrapper, make_battle_vec_env
 
+# the ladder's scripted tactics and weakened teams, by reference (opponents.py cannot import its own subclasses)
+for _name, _factory in {"focus-fire": FocusFireOpponent, "formation": FormationOpponent, **LADDER_OPPONENTS}.items():
+    register_opponent(_name, _factory, overwrite=True)
+
 __all__ = [
+    "DEFAULT_LADDER",
     "DEFAULT_REWARD_ARGS",
+    "LADDERS",
     "OBSERVATION_SHAPE",
     "OPPONENT_REGISTRY",
     "POSITION_CHANNELS",
@@ -41,6 +49,9 @@ __all__ = [
     "BattleVecEnv",
     "BattleVecMonitor",
     "BlackDeathWrapper",
+    "EpsilonGreedyOpponent",
+    "FocusFireOpponent",
+    "FormationOpponent",
     "Opponent",
     "OpponentInputs",
     "ParallelVecEnv",
@@ -49,6 +60,9 @@ __all__ = [
     "ScriptedOpponent",
     "TeammateBitsVecEnv",
     "default_team_of",
+    "evaluate_ladder",
+    "format_ladder",
+    "get_ladder",
     "group_agents_into_teams",
     "load_policy",
     "magent_position_channels",

@@ -205,9 +205,8 @@ class ScriptedOpponent(Opponent):
 
     def act(self, inputs: OpponentInputs) -> np.ndarray:
         n_units = inputs.n_units
-        actions = np.full(n_units, NOOP_ACTION, dtype=np.int64)
         if n_units == 0 or len(inputs.enemy_positions) == 0:
-            return actions
+            return np.full(n_units, NOOP_ACTION, dtype=np.int64)
         positions = np.asarray(inputs.positions, dtype=np.int64)
         enemy_positions = np.asarray(inputs.enemy_positions, dtype=np.int64)
         # (n, 1, 2) - (1, m, 2) -> (n, m, 2): offset from each unit to each enemy
@@ -215,31 +214,63 @@ class ScriptedOpponent(Opponent):
         squared_distances = (offsets**2).sum(axis=-1).astype(np.float64)
         # integer squared distances: a jitter below 1 only breaks exact ties
         nearest = np.argmin(squared_distances + 0.5 * self.rng.random(squared_distances.shape), axis=1)
-        # (n, 2): offset to each unit's nearest enemy
-        target_offsets = offsets[np.arange(n_units), nearest]
-        in_range = np.abs(target_offsets).max(axis=1) <= 1
-        if in_range.any():
-            attack_offsets = target_offsets[in_range] + 1
-            actions[in_range] = _ATTACK_ACTION_OF_OFFSET[attack_offsets[:, 0], attack_offsets[:, 1]]
-        movers = np.flatnonzero(~in_range)
-        if len(movers) == 0:
-            return actions
-        map_size = self.map_size if self.map_size is not None else int(max(positions.max(), enemy_positions.max())) + 2
-        occupied = np.zeros((map_size, map_size), dtype=bool)
-        occupied[positions[:, 0], positions[:, 1]] = True
-        occupied[enemy_positions[:, 0], enemy_positions[:, 1]] = True
-        # (k, 1, 2) + (1, 13, 2) -> (k, 13, 2): the cell each move would reach
-        destinations = positions[movers, None, :] + MOVE_OFFSETS[None, :, :]
-        inside = ((destinations >= 1) & (destinations <= map_size - 2)).all(axis=-1)
-        clipped = np.clip(destinations, 0, map_size - 1)
-        free = inside & ~occupied[clipped[..., 0], clipped[..., 1]]
-        free[:, NOOP_ACTION] = True  # staying is always possible
-        # (k, 13, 2) - (k, 1, 2): remaining offset to the target after each move
-        targets = (positions[movers] + target_offsets[movers])[:, None, :]
-        remaining = ((targets - destinations) ** 2).sum(axis=-1).astype(np.float64)
-        remaining[~free] = np.inf
-        actions[movers] = np.argmin(remaining + 0.5 * self.rng.random(remaining.shape), axis=1)
+        return attack_or_approach(positions, enemy_positions[nearest], enemy_positions, self.map_size, self.rng)
+
+
+def attack_or_approach(
+    positions: np.ndarray,
+    targets: np.ndarray,
+    enemy_positions: np.ndarray,
+    map_size: Optional[int],
+    rng: np.random.Generator,
+    attack: Optional[np.ndarray] = None,
+) -> np.ndarray:
+    """
+    Each unit attacks its target cell when it is a neighbour, else takes the move onto a free cell that brings it
+    closest to the target (staying put when none helps); ties are broken with ``rng``.
+
+    Shapes:
+        - positions, targets: (n_units, 2) int; enemy_positions: (n_enemies, 2) int
+        - attack: (n_units,) bool or None: which units may attack (``None``: all)
+        - output: (n_units,) actions
+
+    :param positions: the units' cells.
+    :param targets: the cell each unit goes for (an enemy's to attack it, any cell to move there).
+    :param enemy_positions: the other team's cells (occupied, never moved onto).
+    :param map_size: side of the map, walls included (``None``: read from the positions).
+    :param rng: the opponent's generator.
+    :param attack: which units attack a neighbouring target (the others only move).
+    :return: the actions.
+    """
+    n_units = len(positions)
+    actions = np.full(n_units, NOOP_ACTION, dtype=np.int64)
+    target_offsets = targets - positions
+    in_range = (np.abs(target_offsets).max(axis=1) <= 1) & (np.abs(target_offsets).sum(axis=1) > 0)
+    if attack is not None:
+        in_range &= attack
+    if in_range.any():
+        attack_offsets = target_offsets[in_range] + 1
+        actions[in_range] = _ATTACK_ACTION_OF_OFFSET[attack_offsets[:, 0], attack_offsets[:, 1]]
+    movers = np.flatnonzero(~in_range & (np.abs(target_offsets).sum(axis=1) > 0))
+    if len(movers) == 0:
         return actions
+    if map_size is None:
+        map_size = int(max(positions.max(), enemy_positions.max() if len(enemy_positions) else 0, targets.max())) + 2
+    occupied = np.zeros((map_size, map_size), dtype=bool)
+    occupied[positions[:, 0], positions[:, 1]] = True
+    if len(enemy_positions):
+        occupied[enemy_positions[:, 0], enemy_positions[:, 1]] = True
+    # (k, 1, 2) + (1, 13, 2) -> (k, 13, 2): the cell each move would reach
+    destinations = positions[movers, None, :] + MOVE_OFFSETS[None, :, :]
+    inside = ((destinations >= 1) & (destinations <= map_size - 2)).all(axis=-1)
+    clipped = np.clip(destinations, 0, map_size - 1)
+    free = inside & ~occupied[clipped[..., 0], clipped[..., 1]]
+    free[:, NOOP_ACTION] = True  # staying is always possible
+    # (k, 1, 2) - (k, 13, 2): remaining offset to the target after each move
+    remaining = ((targets[movers][:, None, :] - destinations) ** 2).sum(axis=-1).astype(np.float64)
+    remaining[~free] = np.inf
+    actions[movers] = np.argmin(remaining + 0.5 * rng.random(remaining.shape), axis=1)
+    return actions
 
 
 class PolicyOpponent(Opponent):
