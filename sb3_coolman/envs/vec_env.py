@@ -26,8 +26,8 @@ Conventions:
   goes on through the replacement.
 - ``respawn=True`` with ``death_ends_return=True`` (the death rule, an option): the step a unit dies is terminal for
   that unit's return. The slot reports ``done=True``, ``infos[i]["unit_ended"] = True``, ``TimeLimit.truncated =
-  False`` and an all-zero ``terminal_observation`` (the unit is dead), while the returned observation is already its replacement's
-  first view: the replacement starts a new trajectory in the same slot, and the battle goes on. So every learner that
+  False`` and an all-zero ``terminal_observation`` (the unit is dead), while the returned observation is already its
+  replacement's first view: the replacement starts a new trajectory in the same slot, and the battle goes on. So every learner that
   reads ``dones`` (SB3 PPO and DQN, CoolmanPPO, DGN) stops the dying unit's return there instead of bootstrapping
   it from the replacement's view (dying would otherwise cost only the -0.01 dead penalty). The battle's end is told
   by ``infos[i]["battle"]``, not by ``done`` alone; :class:`BattleVecMonitor` records battles, not units. Trained
