@@ -27,11 +27,11 @@ Conventions:
 - ``respawn=True`` with ``death_ends_return=True`` (the death rule, an option): the step a unit dies is terminal for
   that unit's return. The slot reports ``done=True``, ``infos[i]["unit_ended"] = True``, ``TimeLimit.truncated =
   False`` and an all-zero ``terminal_observation`` (the unit is dead), while the returned observation is already its
-  replacement's first view: the replacement starts a new trajectory in the same slot, and the battle goes on. So every learner that
-  reads ``dones`` (SB3 PPO and DQN, CoolmanPPO, DGN) stops the dying unit's return there instead of bootstrapping
-  it from the replacement's view (dying would otherwise cost only the -0.01 dead penalty). The battle's end is told
-  by ``infos[i]["battle"]``, not by ``done`` alone; :class:`BattleVecMonitor` records battles, not units. Trained
-  with this rule every learner turns passive (docs/DEVIATIONS.md), so it is not the default.
+  replacement's first view: the replacement starts a new trajectory in the same slot, and the battle goes on. So every
+  learner that reads ``dones`` (SB3 PPO and DQN, CoolmanPPO, DGN) stops the dying unit's return there instead of
+  bootstrapping it from the replacement's view (dying would otherwise cost only the -0.01 dead penalty). The battle's
+  end is told by ``infos[i]["battle"]``, not by ``done`` alone; :class:`BattleVecMonitor` records battles, not units.
+  Trained with this rule every learner turns passive (docs/DEVIATIONS.md), so it is not the default.
 - At the end of a copy's episode every slot of that copy gets ``infos[i]["battle"]`` (see
   :meth:`BattleEnv.battle_stats`), ``done=True``, ``infos[i]["terminal_observation"]`` (the last observation; the
   returned one is already the next episode's first, as SB3 wants) and ``infos[i]["TimeLimit.truncated"]``: True when
