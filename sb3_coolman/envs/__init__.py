@@ -12,6 +12,7 @@ from sb3_coolman.envs.battle import (
 )
 from sb3_coolman.envs.cooperative import TeammateBitsVecEnv
 from sb3_coolman.envs.ladder import DEFAULT_LADDER, LADDER_OPPONENTS, LADDERS, evaluate_ladder, format_ladder, get_ladder
+from sb3_coolman.envs.league import LEAGUES, League, LeagueCallback, LeagueOpponent, SnapshotOpponent, make_league_opponent
 from sb3_coolman.envs.opponents import (
     OPPONENT_REGISTRY,
     Opponent,
@@ -34,13 +35,15 @@ from sb3_coolman.envs.tactics import EpsilonGreedyOpponent, FocusFireOpponent, F
 from sb3_coolman.envs.vec_env import BattleVecEnv, BattleVecMonitor, BlackDeathWrapper, make_battle_vec_env
 
 # the ladder's scripted tactics and weakened teams, by reference (opponents.py cannot import its own subclasses)
-for _name, _factory in {"focus-fire": FocusFireOpponent, "formation": FormationOpponent, **LADDER_OPPONENTS}.items():
+_OWN_OPPONENTS = {"focus-fire": FocusFireOpponent, "formation": FormationOpponent, "league": make_league_opponent}
+for _name, _factory in {**_OWN_OPPONENTS, **LADDER_OPPONENTS}.items():
     register_opponent(_name, _factory, overwrite=True)
 
 __all__ = [
     "DEFAULT_LADDER",
     "DEFAULT_REWARD_ARGS",
     "LADDERS",
+    "LEAGUES",
     "OBSERVATION_SHAPE",
     "OPPONENT_REGISTRY",
     "POSITION_CHANNELS",
@@ -52,12 +55,16 @@ __all__ = [
     "EpsilonGreedyOpponent",
     "FocusFireOpponent",
     "FormationOpponent",
+    "League",
+    "LeagueCallback",
+    "LeagueOpponent",
     "Opponent",
     "OpponentInputs",
     "ParallelVecEnv",
     "PolicyOpponent",
     "RandomOpponent",
     "ScriptedOpponent",
+    "SnapshotOpponent",
     "TeammateBitsVecEnv",
     "default_team_of",
     "evaluate_ladder",
