@@ -50,7 +50,7 @@ def test_prioritized_draws_favour_the_members_the_learner_loses_to():
 
 
 def test_a_battle_env_needs_the_league_to_exist():
-    with pytest.raises(ValueError, match="No league named 'league'.*League\\(name='league'"):
+    with pytest.raises(ValueError, match=r"No league named 'league'.*League\(name='league'"):
         make_battle_vec_env(n_envs=1, opponent="league", **TINY)
 
 
