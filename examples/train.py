@@ -293,6 +293,29 @@ def make_callbacks(args: argparse.Namespace, log_path: Path, eval_env: Any, n_sl
     return callbacks
 
 
+def start_league(parser: argparse.ArgumentParser, args: argparse.Namespace, league_settings: dict[str, Any],
+                 env_kwargs: dict[str, Any], eval_env_kwargs: dict[str, Any], log_path: Path):
+    """
+    League training (a ``league:`` entry in the hyperparameters): the training battles play the league, whose
+    snapshots live in ``<run folder>/league`` (a resumed run finds them there); evaluation keeps the env id's opponent.
+
+    :return: the training env's and the evaluation env's arguments, and the :class:`~sb3_coolman.envs.LeagueCallback`.
+    """
+    from sb3_coolman.envs import League, LeagueCallback
+
+    if args.env in PARALLEL_ENV_IDS:
+        parser.error(f"league training plays battle opponents; {args.env} is not a battle env id")
+    league_kwargs = dict(league_settings)
+    snapshot_every = league_kwargs.pop("snapshot_every", 10)
+    try:
+        league = League(directory=log_path / "league", **league_kwargs)
+        callback = LeagueCallback(league, snapshot_every=snapshot_every, verbose=args.verbose)
+    except (TypeError, ValueError) as error:
+        parser.error(f"league {league_settings}: {error}")
+    eval_env_kwargs = {"opponent": env_kwargs.get("opponent", "dqn"), **eval_env_kwargs}
+    return {**env_kwargs, "opponent": "league"}, eval_env_kwargs, callback
+
+
 def load_replay_buffer(model: Any, trained_agent: Path) -> None:
     """
     Load the replay buffer saved beside a model (off-policy algorithms; others are left alone).
@@ -451,6 +474,10 @@ def train(parser: argparse.ArgumentParser, args: argparse.Namespace) -> Path:
     # a resumed run draws new battles and new randomness (the run's seed again would replay the run's start)
     run_seed = seed if start_steps == 0 else (seed + start_steps) % (2**31 - 1)
 
+    league_callback = None
+    if settings["league"] is not None:
+        env_kwargs, eval_env_kwargs, league_callback = start_league(parser, args, settings["league"], env_kwargs,
+                                                                    eval_env_kwargs, log_path)
     try:
         train_env, eval_env = make_envs(env_kwargs, settings["n_envs"], run_seed, log_path, eval_env_kwargs, start_steps,
                                         args.env, args.n_eval_envs)
@@ -465,6 +492,8 @@ def train(parser: argparse.ArgumentParser, args: argparse.Namespace) -> Path:
         # one thread per training by default: on shared cores two intra-op threads stall each other's small ops
         th.set_num_threads(args.num_threads if args.num_threads > 0 else os.cpu_count() or 1)
         callbacks = make_callbacks(args, log_path, eval_env, n_slots, slots_per_episode, start_steps)
+        if league_callback is not None:
+            callbacks.append(league_callback)
 
         # RL Zoo's tensorboard_log: <DIR>/<env id> (the run's own folder in it is set with the logger below)
         tensorboard_log = str(Path(args.tensorboard_log) / args.env) if args.tensorboard_log else None

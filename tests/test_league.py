@@ -105,3 +105,28 @@ def test_copies_playing_one_snapshot_are_asked_in_one_batch(tmp_path):
     alone = [o.act(i) for o, i in zip(opponents, inputs)]
     assert all(np.array_equal(a, b) for a, b in zip(batched, alone))
     assert get_league("league") is league and model.num_timesteps == 96
+
+
+def test_train_script_runs_league_training_from_the_preset_and_resumes(tmp_path):
+    import importlib.util
+    from pathlib import Path
+
+    spec = importlib.util.spec_from_file_location(
+        "sb3_coolman_examples_train_league", Path(__file__).resolve().parents[1] / "examples" / "train.py"
+    )
+    train = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(train)
+    league = "league:{'fixed': ['scripted', 'formation'], 'max_snapshots': 2, 'snapshot_every': 1}"
+    args = ["--algo", "coolman_ppo", "--env", "battle-8v8-league", "-n", "64", "--seed", "3", "-f", str(tmp_path),
+            "--eval-freq", "-1", "--save-freq", "32", "--num-threads", "1", "--no-progress", "--verbose", "0",
+            "--env-kwargs", "n_agents:2", "n_opponents:2", "map_size:6", "max_cycles:16", "opponent:random",
+            "--hyperparams", "n_envs:2", "n_steps:8", "batch_size:16", "n_epochs:1", league]
+    run = train.main(args)
+    index = json.loads((run / "league" / "league.json").read_text())
+    assert index["fixed"] == ["scripted", "formation"] and len(index["snapshots"]) == 2
+    assert sum(counts[0] for counts in index["results"].values()) >= 2
+    LEAGUES.clear()
+    train.main(["--resume", str(run), "-n", "128", "--no-progress", "--verbose", "0"])
+    resumed = json.loads((run / "league" / "league.json").read_text())
+    assert len(resumed["snapshots"]) == 2 and resumed["snapshots"] != index["snapshots"]
+    assert sum(c[0] for c in resumed["results"].values()) > sum(c[0] for c in index["results"].values())

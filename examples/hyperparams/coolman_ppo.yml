@@ -8,7 +8,7 @@
 # model trained here can be deployed on large teams (examples/scale.py) as it is.
 # Any entry can be overridden on the command line (--hyperparams key:value) or replaced (-conf FILE).
 
-battle-8v8:
+battle-8v8: &battle-8v8
   # Defaults chosen by reasoning (each line says why), not by a search: tuning/ runs the Optuna search over K, the
   # clip range and the learning rate; pass its YAML with -conf. The paper's own values are in battle-8v8-paper.
   n_envs: 4                       # 4 battle copies x 8 agents = 32 slots; more copies decorrelate a rollout
@@ -27,6 +27,18 @@ battle-8v8:
   tau: 0.01                       # Table 3's beta: Polyak update of the target critic after every gradient step
   # Table 2's neighbourhood size K = 2, Table 3's M = 3
   policy_kwargs: "dict(k_neighbors=2, n_channels=3, position_channels=(7, 8))"
+
+battle-8v8-league:
+  # battle-8v8's settings, trained against a league (sb3_coolman.envs.League): each battle copy draws its opponent at
+  # every battle start from the ladder's scripted tactics and DQN teams (fixed_weight) and a pool of the learner's own
+  # frozen snapshots, the members it loses to most drawn most often; evaluation plays the DQN team
+  <<: *battle-8v8
+  n_timesteps: !!float 4e6        # 1,000 battles of 500 steps x 8 agents
+  league:
+    fixed_weight: 0.5             # half the battles against fixed opponents, half against snapshots
+    max_snapshots: 8              # the pool's bound: the oldest snapshot leaves first
+    prioritized: true             # draw members by (1 - the learner's win rate)^2
+    snapshot_every: 10            # rollouts between snapshots (82k agent-steps at 8,192 samples per rollout)
 
 battle-8v8-paper:
   # Table 3 as written; every line the paper does not give is marked "ours" (or SB3's default, named).

@@ -5,7 +5,7 @@
 # only in the critic's view of the team. GridCNN(precision='auto') and optimizer_kwargs=fast_adam_kwargs() (fused Adam)
 # give it the fast path CoolmanPPO has by default.
 
-battle-8v8:
+battle-8v8: &battle-8v8
   # The same settings as coolman_ppo.yml's battle-8v8, so that the comparison is about the critic only.
   n_envs: 4
   n_timesteps: !!float 2e6
@@ -21,6 +21,18 @@ battle-8v8:
   vf_coef: 0.5
   max_grad_norm: 0.5
   policy_kwargs: "dict(features_extractor_class=GridCNN, features_extractor_kwargs=dict(precision='auto'), optimizer_kwargs=fast_adam_kwargs(), share_features_extractor=False)"
+
+battle-8v8-league:
+  # battle-8v8's settings, trained against a league (sb3_coolman.envs.League): each battle copy draws its opponent at
+  # every battle start from the ladder's scripted tactics and DQN teams (fixed_weight) and a pool of the learner's own
+  # frozen snapshots, the members it loses to most drawn most often; evaluation plays the DQN team
+  <<: *battle-8v8
+  n_timesteps: !!float 4e6        # 1,000 battles of 500 steps x 8 agents
+  league:
+    fixed_weight: 0.5             # half the battles against fixed opponents, half against snapshots
+    max_snapshots: 8              # the pool's bound: the oldest snapshot leaves first
+    prioritized: true             # draw members by (1 - the learner's win rate)^2
+    snapshot_every: 10            # rollouts between snapshots (82k agent-steps at 8,192 samples per rollout)
 
 battle-8v8-paper:
   # The paper trains every model with Table 3's settings.

@@ -18,6 +18,8 @@ from typing import Any, Optional
 #: files hold Table 3's values as written. ``battle-14v14`` is Table 1's second training setting (21 x 21 map).
 ENV_IDS: dict[str, dict[str, Any]] = {
     "battle-8v8": dict(n_agents=8, n_opponents=8, map_size=12, max_cycles=500, opponent="dqn"),
+    # battle-8v8 itself; its hyperparameter entries train against a league (the opponent evaluations play)
+    "battle-8v8-league": dict(n_agents=8, n_opponents=8, map_size=12, max_cycles=500, opponent="dqn"),
     # Table 2 as written: it lists no attack_opponent_reward (MAgent's battle pays 0.2 per hit; battle-8v8 keeps it)
     "battle-8v8-paper": dict(n_agents=8, n_opponents=8, map_size=12, max_cycles=500, opponent="dqn",
                              attack_opponent_reward=0.0),

@@ -283,7 +283,8 @@ def preprocess_hyperparams(
     :param hyperparams: the entry, with command-line overrides already merged in (it is not modified).
     :param algo_class: when given, every remaining key must be an argument of its constructor.
     :return: ``(algo_kwargs, settings)`` where settings holds ``n_timesteps`` (``None`` when missing), ``n_envs``
-        (default 1), ``policy`` (default ``"CnnPolicy"``) and ``env_kwargs`` (default ``{}``).
+        (default 1), ``policy`` (default ``"CnnPolicy"``), ``env_kwargs`` (default ``{}``) and ``league`` (the
+        :class:`~sb3_coolman.envs.League` arguments plus ``snapshot_every`` of league training; ``None``: none).
     """
     algo_kwargs = copy.deepcopy(hyperparams)
     unsupported = [key for key in UNSUPPORTED_KEYS if key in algo_kwargs]
@@ -297,7 +298,13 @@ def preprocess_hyperparams(
         "n_envs": int(algo_kwargs.pop("n_envs", 1)),
         "policy": algo_kwargs.pop("policy", "CnnPolicy"),
         "env_kwargs": dict(algo_kwargs.pop("env_kwargs", None) or {}),
+        "league": algo_kwargs.pop("league", None),
     }
+    if settings["league"] is not None and not isinstance(settings["league"], dict):
+        raise ValueError(
+            f"league must be a mapping of League arguments plus snapshot_every (e.g. league: {{fixed_weight: 0.5, "
+            f"max_snapshots: 8, snapshot_every: 10}}), got {settings['league']!r}."
+        )
     if settings["n_envs"] < 1:
         raise ValueError(f"n_envs must be at least 1, got {settings['n_envs']}.")
     if "policy_kwargs" in algo_kwargs:
