@@ -331,6 +331,21 @@ def summarise(out: Path, n_agents_list: list[int], variants: list[str]) -> str:
     return "\n".join(lines) + "\n"
 
 
+def runs_csv(out: Path) -> str:
+    """One row per run: its score and the diagnostics of its last fifth (the per-run JSONs keep the curves)."""
+    columns = ["n_agents", "variant", "seed", "budget", "score", "wall_s", "entropy", "explained_variance",
+               "advantage_std", "eta2_own_action", "eta2_teammate_action", "heat_self_weight"]
+    rows = [",".join(columns)]
+    for path in sorted((out / "runs").glob("*.json")):
+        record = json.loads(path.read_text())
+        values = [record["n_agents"], record["variant"], record["seed"], record["budget"], f"{record['score']:.4f}",
+                  f"{record['wall_s']:.1f}", f"{-tail_mean(record['updates'], 'entropy_loss'):.4f}",
+                  f"{tail_mean(record['updates'], 'explained_variance'):.4f}"]
+        values += [f"{tail_mean(record['rollouts'], key):.4f}" for key in columns[8:]]
+        rows.append(",".join(str(value) for value in values))
+    return "\n".join(rows) + "\n"
+
+
 def main(argv: Optional[list[str]] = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--n-agents", type=int, nargs="+", default=[3, 6])
@@ -367,6 +382,7 @@ def main(argv: Optional[list[str]] = None) -> int:
               f"torch {th.__version__}, Python {platform.python_version()}, CPU flags {', '.join(flags)}, "
               f"{args.jobs} trainings at a time, one torch thread each.\n\n")
     write_atomic(args.out / "summary.md", header + table)
+    write_atomic(args.out / "runs.csv", runs_csv(args.out))
     print(table)
     return 0
 

@@ -17,13 +17,15 @@ pytest.importorskip("mpe2", reason="simple_spread needs mpe2 (pip install 'sb3_c
 
 HYPERPARAMS = Path(__file__).resolve().parents[1] / "examples" / "hyperparams"
 ENV_ID = "simple-spread-n3"
-#: agent-steps per training (8 copies x 3 agents, 25-step episodes): 30-70 s each on one core
-BUDGET = 100_000
+#: agent-steps per training (8 copies x 3 agents, 25-step episodes): 40-70 s each on one core
+BUDGET = 200_000
 SEEDS = (0, 1)
 #: the score: mean episode reward (per agent) of the training episodes of the last fifth of the budget
 LAST_FRACTION = 0.2
-#: a uniformly random team's score (measured over 960 episodes, docs/RESULTS.md)
-RANDOM_SCORE = -27.0
+#: a uniformly random team's score (benchmarks/results/mpe_critic/summary.md)
+RANDOM_SCORE = -26.7
+#: how far below SB3's PPO the default CoolmanPPO's mean score may be
+COOLMAN_MARGIN = 1.0
 
 
 def train_and_score(algo: str, seed: int, budget: int = BUDGET) -> float:
@@ -69,17 +71,14 @@ def scores() -> dict:
 @pytest.mark.timeout(1200)
 def test_ppo_learns_simple_spread_through_make_parallel_vec_env(scores):
     # the vec env path (slots, time limits that bootstrap, seeding) is sound: SB3's PPO learns on it. A uniformly random
-    # team scores -27.0 (+-0.3) per agent and episode (docs/RESULTS.md)
+    # team scores -26.7 per agent and episode (benchmarks/results/mpe_critic/summary.md)
     assert min(scores["ppo"]) > RANDOM_SCORE + 3.0, scores
 
 
 @pytest.mark.slow
 @pytest.mark.timeout(1200)
-@pytest.mark.xfail(
-    reason="measured (docs/RESULTS.md, 5 seeds): with the same untuned settings SB3's PPO is ahead of CoolmanPPO on "
-    "simple_spread from 100k to 200k agent-steps, and CoolmanPPO's seeds spread widely (seed 1 is near random at 100k); "
-    "kept to show when that changes",
-    strict=False,
-)
-def test_coolman_beats_ppo_on_simple_spread(scores):
-    assert np.mean(scores["coolman_ppo"]) > np.mean(scores["ppo"]), scores
+def test_default_coolman_learns_as_well_as_ppo_on_simple_spread(scores):
+    # benchmarks/results/mpe_critic/summary.md, 5 seeds at 200k: SB3's PPO -20.6, the default CoolmanPPO (heat critic,
+    # initial diffusion time 0.05) at PPO's level; the paper's diffusion time 1 fell 2 to 4 points behind. PPO's seeds
+    # spread by less than 0.6 there, CoolmanPPO's by less than 0.4: a mean 1.0 below PPO's is the margin
+    assert np.mean(scores["coolman_ppo"]) >= np.mean(scores["ppo"]) - COOLMAN_MARGIN, scores
