@@ -64,7 +64,7 @@ def test_league_training_adds_bounded_snapshots_records_battles_and_resumes(tmp_
     assert sorted(p.name for p in (tmp_path / "league").glob("snapshot_*.pt")) == sorted(
         f"snapshot_{s}.pt" for s in league.snapshots
     )
-    assert not list((tmp_path / "league").glob(".*partial"))
+    assert not list((tmp_path / "league").glob(".*.partial*"))
     # battles of 20 steps: 2 copies x 384 / (2 x 3 slots) = 64 steps -> 6 battles, each recorded once
     assert sum(counts[0] for counts in league.results.values()) == 6
     # a new process (a resumed run): the pool and the results come back from the directory

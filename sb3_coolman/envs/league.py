@@ -34,6 +34,7 @@ import numpy as np
 import torch as th
 from stable_baselines3.common.callbacks import BaseCallback
 
+from sb3_coolman.common.files import replace_atomically
 from sb3_coolman.envs.opponents import Opponent, OpponentInputs, make_opponent
 
 #: Live leagues of this process, by name (what :class:`LeagueOpponent` looks up).
@@ -43,15 +44,6 @@ LEAGUES: dict[str, "League"] = {}
 DEFAULT_FIXED = ("scripted", "focus-fire", "formation", "dqn", "dqn-eps0.25", "dqn-eps0.5")
 SNAPSHOT_PREFIX = "snapshot:"
 INDEX_NAME = "league.json"
-
-
-def _write_atomically(path: Path, write: Any) -> None:
-    partial = path.with_name(f".{path.name}.{os.getpid()}.partial")
-    try:
-        write(partial)
-        os.replace(partial, path)
-    finally:
-        partial.unlink(missing_ok=True)
 
 
 class SnapshotOpponent(Opponent):
@@ -237,7 +229,7 @@ class League:
         if self.directory is not None:
             self.directory.mkdir(parents=True, exist_ok=True)
             if snapshot_id in self._policies:
-                _write_atomically(self._snapshot_path(snapshot_id),
+                replace_atomically(self._snapshot_path(snapshot_id),
                                   lambda path: th.save(self._policies[snapshot_id].state_dict(), path))
             self.save_index()
             kept = {self._snapshot_path(s).name for s in self.snapshots}
@@ -255,7 +247,7 @@ class League:
         if self.directory is None:
             return
         index = dict(name=self.name, fixed=list(self.fixed), snapshots=self.snapshots, results=self.results)
-        _write_atomically(self.directory / INDEX_NAME, lambda path: path.write_text(json.dumps(index, indent=1)))
+        replace_atomically(self.directory / INDEX_NAME, lambda path: path.write_text(json.dumps(index, indent=1)))
 
     def restore(self, model: Any) -> int:
         """

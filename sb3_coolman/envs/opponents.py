@@ -193,7 +193,32 @@ class RandomOpponent(Opponent):
         return self.rng.integers(0, N_ACTIONS, size=inputs.n_units)
 
 
-class ScriptedOpponent(Opponent):
+class GridTacticOpponent(Opponent):
+    """
+    A scripted team that plays from the engine's positions alone (no observation is computed for it): subclasses
+    implement :meth:`tactic`; a step without live units or without enemies is a no-op for everyone.
+    """
+
+    def act(self, inputs: OpponentInputs) -> np.ndarray:
+        if inputs.n_units == 0 or len(inputs.enemy_positions) == 0:
+            return np.full(inputs.n_units, NOOP_ACTION, dtype=np.int64)
+        positions = np.asarray(inputs.positions, dtype=np.int64)
+        return self.tactic(positions, np.asarray(inputs.enemy_positions, dtype=np.int64))
+
+    @abstractmethod
+    def tactic(self, positions: np.ndarray, enemy_positions: np.ndarray) -> np.ndarray:
+        """
+        Shapes:
+            - positions: (n_units, 2) int, at least one; enemy_positions: (n_enemies, 2) int, at least one
+            - return: (n_units,) actions
+
+        :param positions: the team's cells.
+        :param enemy_positions: the learners' cells.
+        :return: one action per unit.
+        """
+
+
+class ScriptedOpponent(GridTacticOpponent):
     """
     A hand-written team: each unit attacks its nearest enemy (Euclidean distance on the grid, from the engine's
     positions, so enemies outside the view count) when that enemy is a neighbour, else takes the move that brings
@@ -203,18 +228,21 @@ class ScriptedOpponent(Opponent):
     deterministic given the environment's seed, and not trivially predictable across seeds.
     """
 
-    def act(self, inputs: OpponentInputs) -> np.ndarray:
-        n_units = inputs.n_units
-        if n_units == 0 or len(inputs.enemy_positions) == 0:
-            return np.full(n_units, NOOP_ACTION, dtype=np.int64)
-        positions = np.asarray(inputs.positions, dtype=np.int64)
-        enemy_positions = np.asarray(inputs.enemy_positions, dtype=np.int64)
-        # (n, 1, 2) - (1, m, 2) -> (n, m, 2): offset from each unit to each enemy
-        offsets = enemy_positions[None, :, :] - positions[:, None, :]
-        squared_distances = (offsets**2).sum(axis=-1).astype(np.float64)
-        # integer squared distances: a jitter below 1 only breaks exact ties
-        nearest = np.argmin(squared_distances + 0.5 * self.rng.random(squared_distances.shape), axis=1)
+    def tactic(self, positions: np.ndarray, enemy_positions: np.ndarray) -> np.ndarray:
+        nearest = nearest_index(positions, enemy_positions, self.rng)
         return attack_or_approach(positions, enemy_positions[nearest], enemy_positions, self.map_size, self.rng)
+
+
+def nearest_index(points: np.ndarray, candidates: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+    """
+    Index of the nearest candidate of every point (Euclidean on the grid; exact ties broken with ``rng``).
+
+    Shapes:
+        - points: (n, 2) int; candidates: (m, 2) int; output: (n,)
+    """
+    # (n, 1, 2) - (1, m, 2) -> (n, m): squared distances; integers, so a jitter below 1 only breaks exact ties
+    squared = ((candidates[None, :, :] - points[:, None, :]) ** 2).sum(axis=-1).astype(np.float64)
+    return np.argmin(squared + 0.5 * rng.random(squared.shape), axis=1)
 
 
 def attack_or_approach(

@@ -14,41 +14,31 @@ from typing import Any, List, Sequence
 
 import numpy as np
 
-from sb3_coolman.envs.opponents import N_ACTIONS, NOOP_ACTION, Opponent, OpponentInputs, attack_or_approach
+from sb3_coolman.envs.opponents import (
+    N_ACTIONS,
+    GridTacticOpponent,
+    Opponent,
+    OpponentInputs,
+    attack_or_approach,
+    nearest_index,
+)
 
 
-def _nearest(points: np.ndarray, candidates: np.ndarray, rng: np.random.Generator) -> np.ndarray:
-    """
-    Index of the nearest candidate of every point (Euclidean; exact ties broken with ``rng``).
-
-    Shapes:
-        - points: (n, 2); candidates: (m, 2); output: (n,)
-    """
-    # (n, 1, 2) - (1, m, 2) -> (n, m): squared distances; integer grids, so a jitter below 1 only breaks ties
-    squared = ((candidates[None, :, :] - points[:, None, :]) ** 2).sum(axis=-1).astype(np.float64)
-    return np.argmin(squared + 0.5 * rng.random(squared.shape), axis=1)
-
-
-class FocusFireOpponent(Opponent):
+class FocusFireOpponent(GridTacticOpponent):
     """
     Every unit goes for the same enemy: the one nearest the team's centre (re-chosen every step, so the team keeps its
     target while it lives and the team stays together). A unit attacks only that enemy, never a neighbour of
     another: focus fire kills one enemy after another where the charge spreads its damage.
     """
 
-    def act(self, inputs: OpponentInputs) -> np.ndarray:
-        n_units = inputs.n_units
-        if n_units == 0 or len(inputs.enemy_positions) == 0:
-            return np.full(n_units, NOOP_ACTION, dtype=np.int64)
-        positions = np.asarray(inputs.positions, dtype=np.int64)
-        enemies = np.asarray(inputs.enemy_positions, dtype=np.int64)
+    def tactic(self, positions: np.ndarray, enemies: np.ndarray) -> np.ndarray:
         centre = np.rint(positions.mean(axis=0, keepdims=True)).astype(np.int64)
-        target = enemies[_nearest(centre, enemies, self.rng)[0]]
+        target = enemies[nearest_index(centre, enemies, self.rng)[0]]
         # (2,) -> (n_units, 2): the one target of every unit
         return attack_or_approach(positions, np.broadcast_to(target, positions.shape), enemies, self.map_size, self.rng)
 
 
-class FormationOpponent(Opponent):
+class FormationOpponent(GridTacticOpponent):
     """
     The team keeps formation: a unit with an enemy in attack range attacks the nearest one; a unit farther than
     ``radius`` from the team's centre moves back towards it; a unit with an enemy within ``engage_range`` steps
@@ -65,13 +55,8 @@ class FormationOpponent(Opponent):
         self.radius = float(radius)
         self.engage_range = float(engage_range)
 
-    def act(self, inputs: OpponentInputs) -> np.ndarray:
-        n_units = inputs.n_units
-        if n_units == 0 or len(inputs.enemy_positions) == 0:
-            return np.full(n_units, NOOP_ACTION, dtype=np.int64)
-        positions = np.asarray(inputs.positions, dtype=np.int64)
-        enemies = np.asarray(inputs.enemy_positions, dtype=np.int64)
-        nearest_enemy = enemies[_nearest(positions, enemies, self.rng)]
+    def tactic(self, positions: np.ndarray, enemies: np.ndarray) -> np.ndarray:
+        nearest_enemy = enemies[nearest_index(positions, enemies, self.rng)]
         enemy_distance = np.sqrt(((nearest_enemy - positions) ** 2).sum(axis=1))
         centre = np.rint(positions.mean(axis=0)).astype(np.int64)
         centre_distance = np.sqrt(((positions - centre) ** 2).sum(axis=1))
