@@ -34,56 +34,65 @@ from typing import Any, Optional
 
 import numpy as np
 
-#: Each variant: the algorithm and its keyword arguments beyond the shared settings. ``heat`` is CoolmanPPO's
-#: default; ``heat-paper`` the critic as it was first built (diffusion time 1, no own-value skip); ``local`` each
-#: agent's own value (parameter-shared IPPO's critic) with CoolmanPPO's soft target and whole-group minibatches;
-#: ``ippo`` the configuration of CoolmanPPO that should equal SB3's PPO.
+#: Each variant: the algorithm and its keyword arguments beyond the shared settings (``T1``: the paper's reading of the
+#: kernel, diffusion time 1, where a screening variant was measured with it).
+#:
+#: - the table: ``ppo`` (SB3's PPO), ``ippo`` (CoolmanPPO configured as SB3's PPO: each agent's own value, the target
+#:   copied at every step, SB3's sample shuffling), ``local`` (each agent's own value with CoolmanPPO's soft target and
+#:   whole-group minibatches), ``heat-paper`` (the heat critic at diffusion time 1), ``heat`` (CoolmanPPO's default);
+#: - diagnostics: ``ppo-normreward`` (SB3's PPO whose critic can fit: rewards scaled by VecNormalize), ``ppo-relu`` and
+#:   ``local-relu`` (ReLU networks, whose critics fit too), ``heat-nomix`` (the heat critic's value head without
+#:   mixing: a fixed diffusion time of 0.001);
+#: - the remedies screened at N = 6 (2 seeds each; the rest of the names say what changes).
+T1 = dict(diffusion_time=1.0)
 VARIANTS: dict[str, dict[str, Any]] = {
     "ppo": dict(algo="ppo"),
-    "ppo-relu": dict(algo="ppo", policy_kwargs=dict(activation_fn="relu")),
-    "ppo-normreward": dict(algo="ppo", normalize_reward=True),
-    "heat": dict(algo="coolman_ppo"),
-    "heat-paper": dict(algo="coolman_ppo", policy_kwargs=dict(diffusion_time=1.0)),
-    "heat-tau1": dict(algo="coolman_ppo", tau=1.0),
-    "heat-nomix": dict(algo="coolman_ppo", policy_kwargs=dict(diffusion_time=1e-3, learn_diffusion_time=False)),
+    "ippo": dict(
+        algo="coolman_ppo", tau=1.0, policy_kwargs=dict(critic="local"), rollout_buffer_kwargs=dict(whole_groups=False)
+    ),
     "local": dict(algo="coolman_ppo", policy_kwargs=dict(critic="local")),
+    "heat-paper": dict(algo="coolman_ppo", policy_kwargs=T1),
+    "heat": dict(algo="coolman_ppo"),
+    "ppo-normreward": dict(algo="ppo", normalize_reward=True),
+    "ppo-relu": dict(algo="ppo", policy_kwargs=dict(activation_fn="relu")),
+    "local-relu": dict(algo="coolman_ppo", policy_kwargs=dict(critic="local", activation_fn="relu")),
+    "heat-nomix": dict(algo="coolman_ppo", policy_kwargs=dict(diffusion_time=1e-3, learn_diffusion_time=False)),
+    # screened remedies and probes
     "local-tau1": dict(algo="coolman_ppo", tau=1.0, policy_kwargs=dict(critic="local")),
-    "heat-relu": dict(algo="coolman_ppo", policy_kwargs=dict(activation_fn="relu")),
-    "heat-nomix-relu": dict(
-        algo="coolman_ppo", policy_kwargs=dict(diffusion_time=1e-3, learn_diffusion_time=False, activation_fn="relu")
-    ),
-    "heat-linear-relu": dict(
-        algo="coolman_ppo", policy_kwargs=dict(activation_fn="relu", critic_kwargs=dict(activation_fn="identity"))
-    ),
-    "heat-linear-relu-t0.05": dict(
-        algo="coolman_ppo",
-        policy_kwargs=dict(activation_fn="relu", diffusion_time=0.05, critic_kwargs=dict(activation_fn="identity")),
-    ),
-    "heat-gate": dict(algo="coolman_ppo", policy_kwargs=dict(critic_kwargs=dict(own_value_gate=True))),
-    "heat-gate-relu": dict(
-        algo="coolman_ppo", policy_kwargs=dict(activation_fn="relu", critic_kwargs=dict(own_value_gate=True))
+    "ippo-relu": dict(
+        algo="coolman_ppo", tau=1.0, policy_kwargs=dict(critic="local", activation_fn="relu"),
+        rollout_buffer_kwargs=dict(whole_groups=False),
     ),
     "local-relu-deep": dict(
         algo="coolman_ppo",
         policy_kwargs=dict(critic="local", activation_fn="relu", net_arch=dict(pi=[64, 64], vf=[64, 64, 64])),
     ),
-    "heat-tanh": dict(algo="coolman_ppo", policy_kwargs=dict(critic_kwargs=dict(activation_fn="tanh"))),
-    "heat-linear": dict(algo="coolman_ppo", policy_kwargs=dict(critic_kwargs=dict(activation_fn="identity"))),
+    "heat-tau1": dict(algo="coolman_ppo", tau=1.0, policy_kwargs=T1),
+    "heat-relu": dict(algo="coolman_ppo", policy_kwargs=dict(activation_fn="relu", **T1)),
+    "heat-nomix-relu": dict(
+        algo="coolman_ppo", policy_kwargs=dict(diffusion_time=1e-3, learn_diffusion_time=False, activation_fn="relu")
+    ),
+    "heat-gate": dict(algo="coolman_ppo", policy_kwargs=dict(critic_kwargs=dict(own_value_gate=True), **T1)),
+    "heat-gate-relu": dict(
+        algo="coolman_ppo", policy_kwargs=dict(activation_fn="relu", critic_kwargs=dict(own_value_gate=True), **T1)
+    ),
+    "heat-tanh": dict(algo="coolman_ppo", policy_kwargs=dict(critic_kwargs=dict(activation_fn="tanh"), **T1)),
+    "heat-linear": dict(algo="coolman_ppo", policy_kwargs=dict(critic_kwargs=dict(activation_fn="identity"), **T1)),
     "heat-linear-t0.05": dict(
         algo="coolman_ppo", policy_kwargs=dict(diffusion_time=0.05, critic_kwargs=dict(activation_fn="identity"))
     ),
-    "heat-lambda1": dict(algo="coolman_ppo", gae_lambda=1.0),
+    "heat-linear-relu": dict(
+        algo="coolman_ppo",
+        policy_kwargs=dict(activation_fn="relu", critic_kwargs=dict(activation_fn="identity"), **T1),
+    ),
+    "heat-linear-relu-t0.05": dict(
+        algo="coolman_ppo",
+        policy_kwargs=dict(activation_fn="relu", diffusion_time=0.05, critic_kwargs=dict(activation_fn="identity")),
+    ),
+    "heat-lambda1": dict(algo="coolman_ppo", gae_lambda=1.0, policy_kwargs=T1),
+    "heat-nobootstrap": dict(algo="coolman_ppo", truncation_is_terminal=True, policy_kwargs=T1),
     "ppo-normreward-lambda1": dict(algo="ppo", normalize_reward=True, gae_lambda=1.0),
-    "heat-nobootstrap": dict(algo="coolman_ppo", truncation_is_terminal=True),
     "ppo-normreward-nobootstrap": dict(algo="ppo", normalize_reward=True, truncation_is_terminal=True),
-    "local-relu": dict(algo="coolman_ppo", policy_kwargs=dict(critic="local", activation_fn="relu")),
-    "ippo-relu": dict(
-        algo="coolman_ppo", tau=1.0, policy_kwargs=dict(critic="local", activation_fn="relu"),
-        rollout_buffer_kwargs=dict(whole_groups=False),
-    ),
-    "ippo": dict(
-        algo="coolman_ppo", tau=1.0, policy_kwargs=dict(critic="local"), rollout_buffer_kwargs=dict(whole_groups=False)
-    ),
 }
 
 N_COPIES = 8
@@ -374,12 +383,17 @@ def main(argv: Optional[list[str]] = None) -> int:
                 print(f"{name}: {record['score']:.2f} in {record['wall_s']:.0f} s", flush=True)
     import torch as th
 
+    from sb3_coolman.common.precision import cpu_model_name
+
     table = summarise(args.out, args.n_agents, args.variants)
     flags = sorted({flag for line in open("/proc/cpuinfo") if line.startswith("flags") for flag in line.split()
                     if flag in ("avx2", "avx512f", "avx512_bf16", "amx_bf16")}) if os.path.exists("/proc/cpuinfo") else []
+    # the command that produces the runs (a --summary-only pass only redraws their tables)
+    command = [word for word in (sys.argv[1:] if argv is None else argv) if word != "--summary-only"]
     header = (f"# MPE simple_spread: critics against SB3's PPO\n\n`python benchmarks/bench_mpe_critic.py "
-              f"{' '.join(sys.argv[1:]) if argv is None else ' '.join(argv)}`\n\nBudget {args.budget:,} agent-steps; "
-              f"torch {th.__version__}, Python {platform.python_version()}, CPU flags {', '.join(flags)}, "
+              f"{' '.join(command)}`\n\nBudget {args.budget:,} agent-steps; "
+              f"torch {th.__version__}, Python {platform.python_version()}, CPU {cpu_model_name()} with "
+              f"{', '.join(flags)}, "
               f"{args.jobs} trainings at a time, one torch thread each.\n\n")
     write_atomic(args.out / "summary.md", header + table)
     write_atomic(args.out / "runs.csv", runs_csv(args.out))

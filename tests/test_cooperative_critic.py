@@ -98,7 +98,9 @@ def test_group_critic_explains_teammate_return_where_independent_critic_cannot()
     for name in ("coolman", "ppo"):
         env = VecMonitor(TeammateBitsVecEnv(N_COPIES, N_AGENTS, seed=0))
         if name == "coolman":
-            model = CoolmanPPO("MlpPolicy", env, tau=0.05, **hyperparameters)
+            # the kernel's capacity to carry teammates' information, so it starts mixing (diffusion time 1): from the
+            # default 0.05 the learned log t moves by about the learning rate per Adam step, too slowly for 4,000 steps
+            model = CoolmanPPO("MlpPolicy", env, tau=0.05, policy_kwargs=dict(diffusion_time=1.0), **hyperparameters)
         else:
             model = PPO("MlpPolicy", env, **hyperparameters)
         model.learn(4000)
@@ -125,8 +127,10 @@ def test_group_critic_learns_the_bootstrapped_value_of_truncated_episodes():
     gamma = 0.5
     held_out_obs, held_out_rewards = collect(TeammateBitsVecEnv(N_COPIES, N_AGENTS, seed=123), 64)
     env = TeammateBitsVecEnv(N_COPIES, N_AGENTS, episode_length=4, truncate=True, seed=0)
+    # the reward is the teammates' bits: a kernel that mixes from the start (see the test above)
     model = CoolmanPPO(
-        "MlpPolicy", env, n_steps=32, batch_size=96, n_epochs=4, learning_rate=1e-3, gamma=gamma, tau=0.05, seed=0
+        "MlpPolicy", env, n_steps=32, batch_size=96, n_epochs=4, learning_rate=1e-3, gamma=gamma, tau=0.05, seed=0,
+        policy_kwargs=dict(diffusion_time=1.0),
     )
     model.learn(8000)
     with th.no_grad():

@@ -2,7 +2,7 @@
 Slow learning test on a PettingZoo env: CoolmanPPO against SB3's PPO on MPE simple_spread (N = 3) at an equal
 budget, both with the ``simple-spread-n3`` entries of ``examples/hyperparams/`` (identical but for the critic), through
 :func:`sb3_coolman.envs.make_parallel_vec_env`. Run with ``pytest -m slow tests/test_parallel_learning.py -s``;
-docs/RESULTS.md has the numbers measured with it.
+docs/results/mpe_critic.md has the 5-seed comparison it rests on.
 """
 
 from pathlib import Path
@@ -78,7 +78,7 @@ def test_ppo_learns_simple_spread_through_make_parallel_vec_env(scores):
 @pytest.mark.slow
 @pytest.mark.timeout(1200)
 def test_default_coolman_learns_as_well_as_ppo_on_simple_spread(scores):
-    # benchmarks/results/mpe_critic/summary.md, 5 seeds at 200k: SB3's PPO -20.6, the default CoolmanPPO (heat critic,
-    # initial diffusion time 0.05) at PPO's level; the paper's diffusion time 1 fell 2 to 4 points behind. PPO's seeds
-    # spread by less than 0.6 there, CoolmanPPO's by less than 0.4: a mean 1.0 below PPO's is the margin
+    # benchmarks/results/mpe_critic/summary.md, 5 seeds at 200k: SB3's PPO -20.48, the default CoolmanPPO (heat critic,
+    # initial diffusion time 0.05) -20.82; at diffusion time 1 it scored -23.11. PPO's seeds spread over 0.7 there,
+    # CoolmanPPO's over 0.3: a mean more than 1.0 below PPO's is a regression
     assert np.mean(scores["coolman_ppo"]) >= np.mean(scores["ppo"]) - COOLMAN_MARGIN, scores

@@ -399,7 +399,8 @@ def test_hyperparameter_parsing():
              buffer_size=5e4, train_freq=[4, "step"], policy_kwargs="dict(k_neighbors=3, features_extractor_class=GridCNN)",
              env_kwargs=dict(opponent="scripted")),
     )
-    assert settings == dict(n_timesteps=2_000_000, n_envs=4, policy="CnnPolicy", env_kwargs=dict(opponent="scripted"))
+    assert settings == dict(n_timesteps=2_000_000, n_envs=4, policy="CnnPolicy", env_kwargs=dict(opponent="scripted"),
+                            league=None)
     assert algo_kwargs["learning_rate"](1.0) == pytest.approx(3e-4)
     assert algo_kwargs["learning_rate"](0.5) == pytest.approx(1.5e-4)
     assert algo_kwargs["clip_range"] == 0.2 and algo_kwargs["buffer_size"] == 50_000

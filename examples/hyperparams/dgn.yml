@@ -5,7 +5,7 @@
 # the same as every other model's).
 # Memory: one agent transition holds two (13, 13, 9) float32 views, about 12 kB, so 50k take about 0.6 GB.
 
-battle-8v8:
+battle-8v8: &battle-8v8
   # The DGN authors' battle settings (PKU-RL/DGN, Battle/multi_battle.py), except the replay size (memory).
   n_envs: 4                       # 32 slots
   n_timesteps: !!float 2e6
@@ -24,6 +24,16 @@ battle-8v8:
   exploration_decay: 0.996        # reference: epsilon x 0.996 at the end of every battle ...
   exploration_initial_eps: 0.6    # ... from 0.6 ...
   exploration_final_eps: 0.01     # ... floored at 0.01
+
+battle-8v8-league:
+  # battle-8v8's settings, trained against a league (sb3_coolman.envs.League), as coolman_ppo.yml's entry
+  <<: *battle-8v8
+  n_timesteps: !!float 2e6
+  league:
+    fixed_weight: 0.5
+    max_snapshots: 8
+    prioritized: true
+    snapshot_every: 10            # rollouts: for an off-policy learner, every 10 x train_freq env steps
 
 battle-8v8-paper:
   # Table 3 as written (the CooLMAN paper trains every model with it): Adam lr 0.9e-5, batch 128, gamma 0.96,

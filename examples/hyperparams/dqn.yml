@@ -5,7 +5,7 @@
 # which is n_envs * n_agents samples. The MlpPolicy with the project's GridCNN encodes the 13 x 13 views.
 # Memory: one stored sample holds two (13, 13, 9) float32 views, about 12 kB, so 50k samples take about 0.6 GB.
 
-battle-8v8:
+battle-8v8: &battle-8v8
   n_envs: 4                       # 32 slots
   n_timesteps: !!float 2e6
   policy: MlpPolicy
@@ -22,6 +22,16 @@ battle-8v8:
   exploration_final_eps: 0.05
   max_grad_norm: 10
   policy_kwargs: "dict(features_extractor_class=GridCNN, features_extractor_kwargs=dict(precision='auto'), optimizer_kwargs=fast_adam_kwargs())"
+
+battle-8v8-league:
+  # battle-8v8's settings, trained against a league (sb3_coolman.envs.League), as coolman_ppo.yml's entry
+  <<: *battle-8v8
+  n_timesteps: !!float 2e6
+  league:
+    fixed_weight: 0.5
+    max_snapshots: 8
+    prioritized: true
+    snapshot_every: 10            # rollouts: for an off-policy learner, every 10 x train_freq env steps
 
 battle-8v8-paper:
   # Table 3 as written, read for DQN: its epsilon 0.6 is the initial exploration rate (DGN's reference code starts

@@ -51,14 +51,18 @@ class SnapshotOpponent(Opponent):
     A frozen copy of the learner's actor playing the blue team: blue's observations are mirrored into the red frame
     the actor was trained in, and its actions mirrored back (as the DQN and CoolMAN opponents do).
 
-    :param policy: the frozen SB3 policy (its ``predict`` on one unit's observation).
+    :param policy: the frozen SB3 policy (its ``predict`` on one unit's observation, or on one team's for a policy
+        that acts on groups, as DGN's).
     :param deterministic: greedy actions (default) or sampled ones.
+    :param acts_on_groups: the policy reads the whole team at once (DGN): copies are then never batched together, since
+        one call would make their units one graph.
     """
 
-    def __init__(self, policy: Any, deterministic: bool = True) -> None:
+    def __init__(self, policy: Any, deterministic: bool = True, acts_on_groups: bool = False) -> None:
         super().__init__()
         self.policy = policy
         self.deterministic = bool(deterministic)
+        self.acts_on_groups = bool(acts_on_groups)
 
     def _mirrored(self, observations: np.ndarray) -> np.ndarray:
         from sb3_coolman.envs.dqn_opponent import mirror_observations
@@ -80,7 +84,9 @@ class SnapshotOpponent(Opponent):
     @classmethod
     def act_batch(cls, opponents: Sequence[Opponent], inputs: Sequence[OpponentInputs]) -> List[np.ndarray]:
         first = opponents[0]
-        if any(o.policy is not first.policy or o.deterministic != first.deterministic for o in opponents):  # type: ignore
+        if first.acts_on_groups or any(  # type: ignore[attr-defined]
+            o.policy is not first.policy or o.deterministic != first.deterministic for o in opponents  # type: ignore
+        ):
             return super().act_batch(opponents, inputs)
         # (sum n_i, 13, 13, 9): every copy's units, copy after copy, in one actor pass
         observations = [o._mirrored(i.observations) if i.n_units else None for o, i in zip(opponents, inputs)]  # type: ignore
@@ -146,6 +152,8 @@ class League:
         #: snapshot ids, oldest first
         self.snapshots: list[str] = []
         self._policies: dict[str, Any] = {}
+        #: whether the learner's policy acts on whole teams (DGN), learned from the first snapshot or restore
+        self._acts_on_groups = False
         #: member -> [battles, wins, losses] of the learner against it
         self.results: dict[str, list[int]] = {}
         LEAGUES[name] = self
@@ -187,7 +195,7 @@ class League:
             snapshot = member[len(SNAPSHOT_PREFIX) :]
             if snapshot not in self._policies:
                 raise ValueError(f"League {self.name!r} has no snapshot {snapshot!r}; its members are {self.members}.")
-            return SnapshotOpponent(self._policies[snapshot], self.deterministic)
+            return SnapshotOpponent(self._policies[snapshot], self.deterministic, self._acts_on_groups)
         return make_opponent(member)
 
     def record(self, member: str, winner: str) -> None:
@@ -220,6 +228,7 @@ class League:
         :return: the id.
         """
         snapshot_id = str(model.num_timesteps if snapshot_id is None else snapshot_id)
+        self._acts_on_groups = bool(getattr(model, "acts_on_groups", False))
         if snapshot_id in self._policies:
             raise ValueError(f"League {self.name!r} has a snapshot {snapshot_id!r} already.")
         self._policies[snapshot_id] = self._frozen_copy(model.policy)
@@ -246,6 +255,7 @@ class League:
         """Write the pool and the results (``league.json``) atomically."""
         if self.directory is None:
             return
+        self.directory.mkdir(parents=True, exist_ok=True)
         index = dict(name=self.name, fixed=list(self.fixed), snapshots=self.snapshots, results=self.results)
         replace_atomically(self.directory / INDEX_NAME, lambda path: path.write_text(json.dumps(index, indent=1)))
 
@@ -260,6 +270,7 @@ class League:
         if self.directory is None or not (self.directory / INDEX_NAME).is_file():
             return 0
         index = json.loads((self.directory / INDEX_NAME).read_text())
+        self._acts_on_groups = bool(getattr(model, "acts_on_groups", False))
         self.results = {member: list(counts) for member, counts in index.get("results", {}).items()}
         self.snapshots, self._policies = [], {}
         for snapshot_id in index.get("snapshots", []):
