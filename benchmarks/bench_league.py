@@ -33,8 +33,9 @@ MODEL = dict(n_steps=64, batch_size=512, n_epochs=4, gamma=0.96, learning_rate=3
              policy_kwargs=dict(k_neighbors=2, n_channels=3, position_channels=(7, 8)))
 
 
-def rate(opponent: str, steps: int, seed: int, n_envs: int) -> float:
-    """Agent-steps per second of one fresh training."""
+def rate(opponent: str, steps: int, seed: int, n_envs: int, drawn: dict[str, int]) -> float:
+    """Agent-steps per second of one fresh training; ``drawn`` counts the league members that played (finished
+    battles and the battles under way at the end)."""
     LEAGUES.clear()
     callback = None
     if opponent == "league":
@@ -49,6 +50,11 @@ def rate(opponent: str, steps: int, seed: int, n_envs: int) -> float:
     start, before = time.perf_counter(), model.num_timesteps
     model.learn(steps, callback=callback, reset_num_timesteps=False)
     elapsed = time.perf_counter() - start
+    if opponent == "league":
+        for member, (battles, _, _) in league.results.items():
+            drawn[member] = drawn.get(member, 0) + battles
+        for battle_env in env.battle_envs:
+            drawn[battle_env.opponent.member] = drawn.get(battle_env.opponent.member, 0) + 1
     env.close()
     return (model.num_timesteps - before) / elapsed
 
@@ -62,13 +68,15 @@ def main(argv: Optional[list[str]] = None) -> dict[str, Any]:
     args = parser.parse_args(argv)
     th.set_num_threads(1)
     rates: dict[str, list[float]] = {"dqn": [], "league": []}
+    drawn: dict[str, int] = {}
     for repeat in range(args.repeats):
         for opponent in ("dqn", "league"):  # interleaved, so that a busy spell of the machine hits both
-            rates[opponent].append(rate(opponent, args.steps, seed=repeat, n_envs=args.n_envs))
+            rates[opponent].append(rate(opponent, args.steps, seed=repeat, n_envs=args.n_envs, drawn=drawn))
             print(f"repeat {repeat} {opponent}: {rates[opponent][-1]:.0f} agent-steps/s", flush=True)
     medians = {opponent: float(np.median(values)) for opponent, values in rates.items()}
     ratio = medians["league"] / medians["dqn"]
-    result = dict(rates=rates, medians=medians, ratio=ratio, steps=args.steps, repeats=args.repeats, n_envs=args.n_envs,
+    result = dict(rates=rates, medians=medians, ratio=ratio, league_battles=drawn, steps=args.steps,
+                  repeats=args.repeats, n_envs=args.n_envs,
                   cpu=cpu_model_name(), bf16=cpu_bf16_support(), precision=auto_cpu_precision(), torch=th.__version__,
                   python=platform.python_version(), threads=1)
     lines = [
@@ -78,7 +86,9 @@ def main(argv: Optional[list[str]] = None) -> dict[str, Any]:
         f"{result['precision']}), torch {th.__version__}.", "",
         "| opponent | agent-steps/s per repeat | median |", "| --- | --- | --- |",
         *(f"| {o} | {', '.join(f'{v:.0f}' for v in rates[o])} | {medians[o]:.0f} |" for o in ("dqn", "league")), "",
-        f"League / DQN team: **{ratio:.2f}** (target: at least 0.80).",
+        f"League / DQN team: **{ratio:.2f}** (target: at least 0.80).", "",
+        "Battles the league's members played during the league measurements (finished or under way at the end): "
+        + ", ".join(f"{member} {count}" for member, count in sorted(drawn.items())) + ".",
     ]
     print("\n".join(lines))
     if not args.no_write:
