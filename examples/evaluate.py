@@ -58,7 +58,8 @@ CSV_COLUMNS = (
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     add_model_arguments(parser)
-    parser.add_argument("--models", nargs="+", default=None, help="model zips (or 'random'); replaces --model/--algo")
+    parser.add_argument("--models", nargs="+", default=None,
+                        help="model zips, 'random' or 'pretrained:NAME' (a shipped team); replaces --model/--algo")
     parser.add_argument("--algos", nargs="+", default=None, help="algorithm of each of --models (default: read from the zips)")
     parser.add_argument("--labels", nargs="+", default=None, help="column label of each model")
     parser.add_argument("--opponent", default=None, help="random, scripted, dqn or a model path (default: the env id's)")
@@ -163,6 +164,14 @@ def resolve_models(parser: argparse.ArgumentParser, args: argparse.Namespace) ->
         if spec == "random":
             resolved.append(("random", None, label or "random"))
             continue
+        if spec.startswith("pretrained:"):
+            from sb3_coolman import pretrained
+
+            name = spec.split(":", 1)[1]
+            if name not in pretrained.names():
+                parser.error(f"unknown pretrained team {name!r}; the package ships {sorted(pretrained.names())}")
+            resolved.append(("pretrained", Path(name), label or name))
+            continue
         algo = args.algos[index] if args.algos else None
         if algo is not None and algo not in ALGOS:
             parser.error(f"unknown algorithm {algo!r}; choose one of {sorted(ALGOS)}")
@@ -205,7 +214,7 @@ def main(argv: Optional[list[str]] = None) -> Path:
     labels, rows = [], []
     results_by_protocol: dict[bool, list[dict[str, Any]]] = {respawn: [] for respawn in protocols}
     for algo, path, label in models:
-        model = "random" if path is None else get_algo_class(algo).load(path, device=args.device)
+        model = load_model(algo, path, args.device)
         labels.append(label)
         for respawn in protocols:
             results = evaluate_model(model, args.n_episodes, args, env_kwargs, respawn)
@@ -222,6 +231,17 @@ def main(argv: Optional[list[str]] = None) -> Path:
     return csv_path
 
 
+def load_model(algo: str, path: Optional[Path], device: str) -> Any:
+    """A model of :func:`resolve_models`: ``"random"``, a shipped team (``algo == "pretrained"``) or a saved model."""
+    if path is None:
+        return "random"
+    if algo == "pretrained":
+        from sb3_coolman import pretrained
+
+        return pretrained.load(str(path), device=device)
+    return get_algo_class(algo).load(path, device=device)
+
+
 def evaluate_on_ladder(models: list[tuple[str, Optional[Path], str]], args: argparse.Namespace,
                        env_kwargs: dict[str, Any]) -> Path:
     """Every model against every ladder opponent: a table per model, one CSV row per (model, opponent), and a JSON."""
@@ -233,7 +253,7 @@ def evaluate_on_ladder(models: list[tuple[str, Optional[Path], str]], args: argp
     env_kwargs = {key: value for key, value in env_kwargs.items() if key != "opponent"}
     rows, summaries = [], []
     for algo, path, label in models:
-        model = "random" if path is None else get_algo_class(algo).load(path, device=args.device)
+        model = load_model(algo, path, args.device)
         results = evaluate_ladder(model, args.ladder, args.ladder_opponents, n_episodes=args.n_episodes,
                                   deterministic=not args.stochastic, seed=args.seed, n_envs=args.n_envs,
                                   confidence=args.confidence, **env_kwargs)

@@ -141,3 +141,18 @@ def test_evaluate_script_ladder_writes_csv_and_json(tmp_path):
         evaluate.main(["--models", "random", "--ladder", "--opponent", "dqn"])
     with pytest.raises(SystemExit):
         evaluate.main(["--models", "random", "--ladder", "v7"])
+
+
+def test_evaluate_script_plays_a_shipped_team_on_the_ladder(tmp_path):
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "examples"))
+    try:
+        import evaluate
+    finally:
+        sys.path.pop(0)
+    csv_path = tmp_path / "shipped.csv"
+    evaluate.main(["--models", "pretrained:coolman-battle-8v8", "--ladder", "--ladder-opponents", "random",
+                   "--n-episodes", "1", "--csv", str(csv_path), "--env-kwargs", "n_agents:3", "n_opponents:3",
+                   "map_size:8", "max_cycles:20"])
+    assert "coolman-battle-8v8" in csv_path.read_text()
+    with pytest.raises(SystemExit):
+        evaluate.main(["--models", "pretrained:no-such-team", "--ladder"])
