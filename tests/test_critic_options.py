@@ -90,3 +90,9 @@ def test_checkpoints_that_name_the_head_heat_critic_still_load():
     fresh.policy.load_state_dict(state)
     for name, value in model.policy.state_dict().items():
         assert th.equal(fresh.policy.state_dict()[name], value), name
+
+
+def test_a_policy_keyword_inside_critic_kwargs_names_the_fix():
+    with pytest.raises(ValueError, match=r"critic_kwargs \['diffusion_time'\] are keywords of the policy itself.*"
+                                         r"policy_kwargs=dict\(diffusion_time=\.\.\.\)"):
+        make_model(policy_kwargs=dict(critic_kwargs=dict(diffusion_time=0.05)))

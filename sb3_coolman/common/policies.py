@@ -258,6 +258,14 @@ class CoolmanActorCriticPolicy(ActorCriticPolicy):
                 "itself; any env: make_parallel_vec_env(..., position_channels=fn) with fn(env) -> {agent: (x, y)}), "
                 "or raise max_dense_agents to use the dense path (quadratic in N)."
             )
+        own_keywords = {"n_channels", "k_neighbors", "diffusion_time", "learn_diffusion_time", "max_dense_agents",
+                        "n_candidates"}
+        misplaced = sorted(own_keywords & set(critic_kwargs or {}))
+        if misplaced:
+            raise ValueError(
+                f"critic_kwargs {misplaced} are keywords of the policy itself: pass policy_kwargs=dict("
+                f"{', '.join(f'{key}=...' for key in misplaced)}), not inside critic_kwargs."
+            )
         self.heat_critic_kwargs = dict(
             n_channels=n_channels,
             k_neighbors=int(k_neighbors),
