@@ -242,6 +242,16 @@ def load_model(algo: str, path: Optional[Path], device: str) -> Any:
     return get_algo_class(algo).load(path, device=device)
 
 
+def ladder_markdown(summaries: list[dict[str, Any]]) -> str:
+    """Every model's ladder table (:func:`sb3_coolman.envs.format_ladder`), then the scores side by side."""
+    from sb3_coolman.envs import format_ladder
+
+    parts = [f"## {summary['label']}\n\n{format_ladder(summary)}\n" for summary in summaries]
+    scores = ["| model | ladder score [95% CI] |", "| --- | --- |"]
+    scores += [f"| {s['label']} | {s['score']:.3f} [{s['score_ci'][0]:.3f}, {s['score_ci'][1]:.3f}] |" for s in summaries]
+    return "\n".join(parts) + "\n## Ladder scores\n\n" + "\n".join(scores) + "\n"
+
+
 def evaluate_on_ladder(models: list[tuple[str, Optional[Path], str]], args: argparse.Namespace,
                        env_kwargs: dict[str, Any]) -> Path:
     """Every model against every ladder opponent: a table per model, one CSV row per (model, opponent), and a JSON."""
@@ -267,7 +277,9 @@ def evaluate_on_ladder(models: list[tuple[str, Optional[Path], str]], args: argp
     replace_atomically(csv_path, lambda temporary: write_csv(temporary, rows))
     json_path = csv_path.with_name(f"{csv_path.stem}_ladder.json")
     replace_atomically(json_path, lambda temporary: temporary.write_text(json.dumps(summaries, indent=1, default=float)))
-    print(f"\nCSV: {csv_path}\nLadder results: {json_path}")
+    markdown_path = csv_path.with_name(f"{csv_path.stem}_ladder.md")
+    replace_atomically(markdown_path, lambda temporary: temporary.write_text(ladder_markdown(summaries)))
+    print(f"\nCSV: {csv_path}\nLadder results: {json_path}, {markdown_path}")
     return csv_path
 
 

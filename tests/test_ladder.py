@@ -136,6 +136,7 @@ def test_evaluate_script_ladder_writes_csv_and_json(tmp_path):
                    "--csv", str(csv_path), "--env-kwargs", "n_agents:3", "n_opponents:3", "map_size:8", "max_cycles:30"])
     assert len(csv_path.read_text().strip().splitlines()) == 3
     summary = json.loads((tmp_path / "out" / "ladder_ladder.json").read_text())
+    assert "## Ladder scores" in (tmp_path / "out" / "ladder_ladder.md").read_text()
     assert summary[0]["ladder"] == "v1" and len(summary[0]["opponents"]) == 2
     with pytest.raises(SystemExit):
         evaluate.main(["--models", "random", "--ladder", "--opponent", "dqn"])
