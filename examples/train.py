@@ -357,6 +357,8 @@ def check_arguments(parser: argparse.ArgumentParser, args: argparse.Namespace) -
                      "so that every evaluation copy plays the same number of episodes")
     if args.algo == "dgn" and args.n_eval_envs > 1:
         parser.error("dgn communicates within one team at execution: evaluate it with --n-eval-envs 1")
+    if args.num_threads < 0:
+        parser.error(f"--num-threads must be a positive number of torch threads, or 0 for all cores, got {args.num_threads}")
 
 
 def eval_arguments(parser: argparse.ArgumentParser, args: argparse.Namespace) -> dict[str, Any]:

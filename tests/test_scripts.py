@@ -458,3 +458,9 @@ def test_a_run_that_cannot_start_leaves_no_run_folder(capsys, tmp_path):
     err = _fails(capsys, "train", ["--algo", "ppo", "-f", str(tmp_path), "--env-kwargs", "map_size:3"])
     assert "Use map_size >=" in err
     assert list((tmp_path / "coolman_ppo").iterdir()) == [] and list((tmp_path / "ppo").iterdir()) == []
+
+
+def test_a_negative_thread_count_is_refused_before_any_work(capsys, tmp_path):
+    err = _fails(capsys, "train", ["--algo", "coolman_ppo", "-f", str(tmp_path), "--num-threads", "-3"])
+    assert "--num-threads must be a positive number of torch threads, or 0 for all cores, got -3" in err
+    assert not any(tmp_path.iterdir())
