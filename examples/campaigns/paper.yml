@@ -1,4 +1,4 @@
-# The paper's results, measured (issue 15): Table 4, Figure 3a/3b and Table 1, three seeds each.
+# The paper's results, measured: Table 4, Figure 3a/3b and Table 1, three seeds each.
 #   python examples/campaign.py examples/campaigns/paper.yml --dry-run     # the plan
 #   python examples/campaign.py examples/campaigns/paper.yml --git-commit  # run (resumable; two trainings at a time)
 # Run ids are <entry>_s<seed>; runs live in ~/coolman_runs/paper, small outputs go to docs/results/campaign/paper/.
@@ -46,11 +46,8 @@ runs:
   - name: dgn
     label: DGN
     algo: dgn
-    threads: 2                    # both cores, alone: a 2M run took 1.96 h on native bfloat16 (AMD EPYC with AVX-512
-                                  # BF16, session 9); dgn_s0 took 2.13 h on the same model in sessions 11-12 (171 to
-                                  # 290 agent-steps/s by segment), dgn_s1 2.55 h in sessions 12-13 (259/s alone in its
-                                  # second segment), dgn_s2 2.71 h in sessions 13-14 (182/s alone in its last): it may
-                                  # span sittings, resumed on a kept machine
+    threads: 2                    # both cores: a 2M DGN run takes 2-3 h on an AMD EPYC with AVX-512 BF16 (each
+                                  # run's wall time is in its run.json); it resumes from its checkpoints
     env_kwargs:
       death_ends_return: true     # the death rule, as Table 4 was run (make_battle_vec_env's default is false)
   - name: dqn
@@ -105,8 +102,8 @@ runs:
     n_timesteps: 4000000          # the preset's budget: about 570 battles of 500 steps x 14 agents
     env_kwargs:
       death_ends_return: true     # the death rule, as Table 4 was run (make_battle_vec_env's default is false)
-    threads: 2                    # both cores, alone: seed 0 took 3,436 s for 4M agent-steps (AMD EPYC with AVX-512 BF16,
-                                  # session 12); session 8's AVX2 CPU trained it at about 420 agent-steps/s (2.6 h)
+    threads: 2                    # both cores: seed 0 took 3,436 s for 4M agent-steps on an AMD EPYC with AVX-512
+                                  # BF16 (run.json); an AVX2-only CPU trains it at about 420 agent-steps/s (2.6 h)
 
 tuning:                           # K, the clip range and the learning rate (tuning/tune.py), then the tuned preset
   name: coolman_ppo-battle-8v8-core-200000   # tune.py's own name for this study
@@ -156,7 +153,7 @@ scale:                            # Table 1 (examples/scale.py): seed 0's final 
     ev_steps: 200
     respawn: true
   # K = 3 and 4 on maps that grow with the team, after their fixed-map rows: the 1000 v 1000 deployment is the longest
-  # (about 15 minutes of a core on the AVX2 CPU, session 7), and the cheap rows should not wait for it
+  # (about 15 minutes of a core on an AVX2-only CPU), and the cheap rows should not wait for it
   - name: table1_8v8_k3
     runs: [coolman_k3]
     seed: 0
