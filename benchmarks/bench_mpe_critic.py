@@ -33,6 +33,7 @@ from pathlib import Path
 from typing import Any, Optional
 
 import numpy as np
+from stable_baselines3.common.vec_env import VecEnvWrapper
 
 #: Each variant: the algorithm and its keyword arguments beyond the shared settings (``T1``: the paper's reading of the
 #: kernel, diffusion time 1, where a screening variant was measured with it).
@@ -110,26 +111,17 @@ def make_env(n_agents: int, seed: int):
     return make_parallel_vec_env(env_fn, n_envs=N_COPIES, seed=seed)
 
 
-def _truncation_is_terminal_class():
-    from stable_baselines3.common.vec_env import VecEnvWrapper
+class TruncationIsTerminal(VecEnvWrapper):
+    """Time limits read as terminal: no bootstrap, so the critic estimates the 25-step return-to-go."""
 
-    class TruncationIsTerminal(VecEnvWrapper):
-        """Time limits read as terminal: no bootstrap, so the critic estimates the 25-step return-to-go."""
+    def reset(self):
+        return self.venv.reset()
 
-        def reset(self):
-            return self.venv.reset()
-
-        def step_wait(self):
-            obs, rewards, dones, infos = self.venv.step_wait()
-            for info in infos:
-                info.pop("TimeLimit.truncated", None)
-            return obs, rewards, dones, infos
-
-    return TruncationIsTerminal
-
-
-def TruncationIsTerminal(env):  # a class made on first use, so that importing the module needs no SB3
-    return _truncation_is_terminal_class()(env)
+    def step_wait(self):
+        obs, rewards, dones, infos = self.venv.step_wait()
+        for info in infos:
+            info.pop("TimeLimit.truncated", None)
+        return obs, rewards, dones, infos
 
 
 def correlation_ratio(values: np.ndarray, categories: np.ndarray) -> float:

@@ -258,23 +258,21 @@ class CoolmanActorCriticPolicy(ActorCriticPolicy):
                 "itself; any env: make_parallel_vec_env(..., position_channels=fn) with fn(env) -> {agent: (x, y)}), "
                 "or raise max_dense_agents to use the dense path (quadratic in N)."
             )
-        own_keywords = {"n_channels", "k_neighbors", "diffusion_time", "learn_diffusion_time", "max_dense_agents",
-                        "n_candidates"}
-        misplaced = sorted(own_keywords & set(critic_kwargs or {}))
-        if misplaced:
-            raise ValueError(
-                f"critic_kwargs {misplaced} are keywords of the policy itself: pass policy_kwargs=dict("
-                f"{', '.join(f'{key}=...' for key in misplaced)}), not inside critic_kwargs."
-            )
-        self.heat_critic_kwargs = dict(
+        heat_options = dict(
             n_channels=n_channels,
             k_neighbors=int(k_neighbors),
             diffusion_time=diffusion_time,
             learn_diffusion_time=learn_diffusion_time,
             max_dense_agents=max_dense_agents,
             n_candidates=n_candidates,
-            **(critic_kwargs or {}),
         )
+        misplaced = sorted(heat_options.keys() & set(critic_kwargs or {}))
+        if misplaced:
+            raise ValueError(
+                f"critic_kwargs {misplaced} are keywords of the policy itself: pass policy_kwargs=dict("
+                f"{', '.join(f'{key}=...' for key in misplaced)}), not inside critic_kwargs."
+            )
+        self.heat_critic_kwargs = {**heat_options, **(critic_kwargs or {})}
         self.critic_kwargs = critic_kwargs
         if net_arch is None:
             # GridCNN already ends with the paper's 512 -> 128 dense layers
@@ -420,13 +418,12 @@ class CoolmanActorCriticPolicy(ActorCriticPolicy):
     @property
     def k_neighbors(self) -> int:
         """Neighbourhood size K of eq. 23, the same in the critic and the target critic."""
-        if isinstance(self.critic.head, HeatDiffusedCritic):
-            return self.critic.head.k_neighbors
-        return self.heat_critic_kwargs["k_neighbors"]
+        heat_critic = self.heat_critic
+        return self.heat_critic_kwargs["k_neighbors"] if heat_critic is None else heat_critic.k_neighbors
 
     @k_neighbors.setter
     def k_neighbors(self, value: int) -> None:
-        if isinstance(self.critic.head, HeatDiffusedCritic):
+        if self.heat_critic is not None:
             # both critics at once: the target critic gives every GAE value, and save() writes the critic's K
             self.critic.head.k_neighbors = value
             self.target_critic.head.k_neighbors = value

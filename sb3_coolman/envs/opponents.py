@@ -273,13 +273,15 @@ def attack_or_approach(
     n_units = len(positions)
     actions = np.full(n_units, NOOP_ACTION, dtype=np.int64)
     target_offsets = targets - positions
-    in_range = (np.abs(target_offsets).max(axis=1) <= 1) & (np.abs(target_offsets).sum(axis=1) > 0)
+    # a unit whose target is its own cell stays
+    elsewhere = np.abs(target_offsets).sum(axis=1) > 0
+    in_range = (np.abs(target_offsets).max(axis=1) <= 1) & elsewhere
     if attack is not None:
         in_range &= attack
     if in_range.any():
         attack_offsets = target_offsets[in_range] + 1
         actions[in_range] = _ATTACK_ACTION_OF_OFFSET[attack_offsets[:, 0], attack_offsets[:, 1]]
-    movers = np.flatnonzero(~in_range & (np.abs(target_offsets).sum(axis=1) > 0))
+    movers = np.flatnonzero(~in_range & elsewhere)
     if len(movers) == 0:
         return actions
     if map_size is None:
