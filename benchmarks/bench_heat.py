@@ -6,7 +6,7 @@ Sizes B x N = 64 x 8, 64 x 32 (dense path), 64 x 100, 1 x 100 and 1 x 1000 (scal
 timed calls after warm-up calls; "fwd" runs under ``torch.no_grad()``, "fwd+bwd" is a forward with autograd plus
 ``values.sum().backward()``. Positions are uniform in a square of side sqrt(N) (density 1, as on a crowded grid).
 
-The goals of issue 3 are checked and printed: 1 x 1000 forward + backward at most 25 ms, and going from N = 100
+The scaling goals are checked and printed: 1 x 1000 forward + backward at most 25 ms, and going from N = 100
 to N = 1000 at B = 1 costs at most 12 times as much.
 
 The machine is shared (2 cores), so wall-clock medians depend on what else runs: the whole measurement is
@@ -184,7 +184,7 @@ def main() -> None:
             f"| {row['batch_size']} x {row['n_agents']} | {row['path']} | {row['forward_ms']:.2f} | "
             f"{row['forward_backward_ms']:.2f} | {row['forward_backward_cpu_ms_1_thread']:.2f} |"
         )
-    lines += ["", "Goals of issue 3:", ""]
+    lines += ["", "Scaling goals:", ""]
     for name, goal in goals.items():
         lines.append(f"- {name}: {goal['value']} -> {'PASS' if goal['passed'] else 'FAIL'}")
     report = "\n".join(lines) + "\n"

@@ -40,8 +40,8 @@ entry (unknown key, unknown algorithm or env id, bad seeds, duplicate names).
 
 Where things go:
 
-- ``--runs-dir`` (default ``~/coolman_runs/<campaign name>``, outside the checkout, so that a later sitting on the same
-  machine resumes): ``<run id>/`` holds ``train.log``, the train.py run folder ``<algo>/<env>_1/`` (models,
+- ``--runs-dir`` (default ``~/coolman_runs/<campaign name>``, outside the checkout, so that a later run of the runner on the
+  same machine resumes): ``<run id>/`` holds ``train.log``, the train.py run folder ``<algo>/<env>_1/`` (models,
   checkpoints), ``evaluation.csv``, ``evaluate.log``, ``state.json`` (wall time of each training segment), ``lock``
   while a runner works on it, and ``done.json``, written only once training and evaluation both completed;
 - ``--results-dir`` (default ``docs/results/campaign/<campaign name>/`` in the repository): per run ``config.yml``,
@@ -60,7 +60,7 @@ To train a finished run again, move its results folder (and its run folder) away
 Running: ``--parallel`` (default 2) is the cores the runner fills: each training takes its entry's ``threads``
 (default 1: ``examples/train.py --num-threads 1``, one torch thread per training, measured best when trainings share
 the machine), each evaluation and deployment one, and a training that asks for more threads than ``--parallel`` runs
-alone. ``threads: 2`` suits a run too long for a sitting on one core, such as the 14 v 14 model's 4M agent-steps
+alone. ``threads: 2`` suits a run too long for one core, such as the 14 v 14 model's 4M agent-steps
 (CoolmanPPO trains 1.71x faster on two threads than on one on the AVX2 CPU:
 ``benchmarks/results/bench_train_no_native_bf16.md``). A run folder with a model and no ``done.json``
 is continued with ``train.py --resume`` (SIGTERM'd runs save a checkpoint; a ``kill -9`` leaves the latest
@@ -70,9 +70,9 @@ is started again. Each run has a ``lock`` file with the runner's and its child's
 whose lock names a live process, and takes over the locks of dead ones. SIGTERM or SIGINT to the runner is forwarded
 to its children (each in its own session, so a terminal's Ctrl-C reaches them once, through the runner); it waits for
 them to save and exits with 143 or 130. ``--stop-after 2h40m`` does the same by itself that long after it started
-(SIGTERM to the children, exit 143), for a sitting that ends hard at a known time: the trainings save a checkpoint,
+(SIGTERM to the children, exit 143), for a deadline known in advance: the trainings save a checkpoint,
 the study's workers queue their running trials again (and, with ``--git-commit``, commit its copy) before the
-sitting's end kills them. Leave the saves a few minutes: a DGN checkpoint carries its replay buffer (about 0.6 GB).
+deadline kills them. Leave the saves a few minutes: a DGN checkpoint carries its replay buffer (about 0.6 GB).
 A SIGTERM that reaches the runner while that stop's children save is not passed on (a second one would make them
 quit at once, their saves cut short); SIGINT still is.
 """
@@ -532,7 +532,7 @@ def train_command(spec: RunSpec, run_dir: Path, python: str, resume: Optional[Pa
         if spec.env_kwargs:
             command += ["--env-kwargs", *(f"{key}:{format_value(value)}" for key, value in spec.env_kwargs.items())]
     if issubclass(zoo.get_algo_class(spec.algo), OffPolicyAlgorithm):
-        # checkpoints carry the replay buffer, so that a run resumed in a later sitting does not restart learning
+        # checkpoints carry the replay buffer, so that a resumed run does not restart learning
         # from an empty buffer (DGN's 50k agent transitions: about 0.6 GB per checkpoint); given on resume too, for
         # runs started before the campaign asked for it
         command += ["--save-replay-buffer"]
@@ -1314,7 +1314,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--python", default=sys.executable, help="interpreter of the children (default: this one)")
     parser.add_argument("--stop-after", type=parse_duration, default=None, metavar="DURATION",
                         help="stop as on SIGTERM this long after starting (e.g. 2h40m; the children save, exit 143): "
-                             "for a sitting that ends hard at a known time")
+                             "for a deadline known in advance")
     return parser
 
 

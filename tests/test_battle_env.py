@@ -681,7 +681,7 @@ def test_opponent_act_signature_is_checked():
 
 
 def test_dqn_opponent_not_shipped(monkeypatch):
-    """Without the checkpoint's module, "dqn" says that it is not shipped yet (issue 5)."""
+    """Without the checkpoint's module, "dqn" says that it is not shipped yet."""
     from sb3_coolman.envs import opponents
 
     missing = "sb3_coolman.envs._not_shipped_dqn_opponent:make_dqn_opponent"

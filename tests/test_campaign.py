@@ -127,7 +127,7 @@ def test_shipped_campaign_files_are_valid():
     assert paper.tuning["writes"] == tuned.conf and paper.tuning["max_total_trials"] >= 30
     assert paper.tuning["n_timesteps"] >= 200_000 and paper.tuning["workers"] == 2
     campaign.load_campaign(EXAMPLES / "campaigns" / "smoke.yml")
-    # off-policy runs carry their replay buffer through checkpoints (resumed in a later sitting with it)
+    # off-policy runs carry their replay buffer through checkpoints (a resumed run continues with it)
     for spec in paper.runs:
         command = campaign.train_command(spec, Path("/runs") / spec.run_id, sys.executable)
         assert ("--save-replay-buffer" in command) == (spec.algo in ("dgn", "dqn")), spec.run_id
@@ -523,7 +523,7 @@ def test_a_sigterm_while_the_stop_after_stop_saves_is_not_forwarded(tmp_path):
     assert any("--stop-after 60 s reached (SIGTERM): stopping; forwarded to 1 children" in line for line in lines)
 
     saving = Child()
-    saving.poll = lambda: None  # still saving when the sitting's own SIGTERM reaches the runner ...
+    saving.poll = lambda: None  # still saving when a second SIGTERM reaches the runner ...
     runner.active = [campaign.Job(key="coolman_s0", folder=tmp_path, phases=[], process=saving)]
     runner._handle_signal(signal.SIGTERM, None)
     assert saving.signals == [] and "not forwarded" in lines[-1]  # ... which keeps it from the child

@@ -1,5 +1,5 @@
 """
-Runs that survive (issue 12): bad budgets, SIGTERM / SIGINT, ``kill -9`` and ``--resume``, damaged model zips,
+Runs that survive: bad budgets, SIGTERM / SIGINT, ``kill -9`` and ``--resume``, damaged model zips,
 ``load`` of another algorithm's zip, the tuned battle in ``best_hyperparams.yml``, a missing progress bar, the disk a
 run keeps, and the battle's argument list. Trainings are tiny (2 v 2 on a 6 x 6 map, 16-step battles, a few hundred
 agent-steps).

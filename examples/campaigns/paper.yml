@@ -46,7 +46,7 @@ runs:
   - name: dgn
     label: DGN
     algo: dgn
-    threads: 2                    # both cores: a 2M DGN run takes 2-3 h on an AMD EPYC with AVX-512 BF16 (each
+    threads: 2                    # both cores: a 2M DGN run takes 2-3 h on a CPU with AVX-512 BF16 (each
                                   # run's wall time is in its run.json); it resumes from its checkpoints
     env_kwargs:
       death_ends_return: true     # the death rule, as Table 4 was run (make_battle_vec_env's default is false)
@@ -102,7 +102,7 @@ runs:
     n_timesteps: 4000000          # the preset's budget: about 570 battles of 500 steps x 14 agents
     env_kwargs:
       death_ends_return: true     # the death rule, as Table 4 was run (make_battle_vec_env's default is false)
-    threads: 2                    # both cores: seed 0 took 3,436 s for 4M agent-steps on an AMD EPYC with AVX-512
+    threads: 2                    # both cores: seed 0 took 3,436 s for 4M agent-steps on a CPU with AVX-512
                                   # BF16 (run.json); an AVX2-only CPU trains it at about 420 agent-steps/s (2.6 h)
 
 tuning:                           # K, the clip range and the learning rate (tuning/tune.py), then the tuned preset

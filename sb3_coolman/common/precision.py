@@ -10,7 +10,7 @@ model trained in bfloat16 loads and runs in float32 and back: precision is a run
 Measured on this project's 2-core CPU with AMX (torch 2.13): GridCNN forward + backward on 1,024 observations,
 one thread, 205 ms in float32 and 50-67 ms under bfloat16 autocast (benchmarks/bench_train.py has the end-to-end
 figures). Without native bfloat16 (no AMX, no AVX-512 BF16) autocast emulates it and is slower than float32, so
-``"auto"`` keeps float32 there (measured on an AMD EPYC with AVX2 only: 2,630 ms against 251 ms;
+``"auto"`` keeps float32 there (measured on a CPU with AVX2 only: 2,630 ms against 251 ms;
 benchmarks/results/bench_train_no_native_bf16.md).
 """
 

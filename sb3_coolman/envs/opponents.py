@@ -25,7 +25,7 @@ any object with the small :class:`Opponent` interface:
   (:class:`ScriptedOpponent`; ties broken with the seeded generator, so deterministic given the seed);
 - ``"dqn"``: the project's frozen DQN checkpoint (the paper's "pre-trained DQN" enemy), from the module
   ``sb3_coolman.envs.dqn_opponent`` (imported at first use, see ``DQN_OPPONENT_FACTORY``). Without that module
-  (before issue 5 ships it) this raises a ``ValueError`` that says so;
+  (an installation without the checkpoint) this raises a ``ValueError`` that says so;
 - ``"coolman"``: the shipped CoolMAN actor (:func:`sb3_coolman.pretrained.make_coolman_opponent`, imported at first
   use; a ``ValueError`` saying how it is produced while it is not shipped yet);
 - a path to a model saved by Stable-Baselines3 (``model.save(path)``), or a loaded SB3 model or policy
@@ -389,10 +389,10 @@ def load_policy(path: Union[str, os.PathLike], algo: Optional[type] = None, devi
     return policy.to(device)
 
 
-#: Where ``"dqn"`` comes from: the module of the frozen DQN checkpoint (issue 5), imported when first asked for; on
+#: Where ``"dqn"`` comes from: the module of the frozen DQN checkpoint, imported when first asked for; on
 #: import it registers its factory (``register_opponent("dqn", ..., overwrite=True)``), or it defines this function.
 DQN_OPPONENT_FACTORY = "sb3_coolman.envs.dqn_opponent:make_dqn_opponent"
-#: Where ``"coolman"`` comes from: the shipped CoolMAN actor (``sb3_coolman.pretrained``, issue 15), mirrored into the
+#: Where ``"coolman"`` comes from: the shipped CoolMAN actor (``sb3_coolman.pretrained``), mirrored into the
 #: red frame it was trained in; ``make_opponent("coolman", name="coolman-battle-14v14")`` picks the 14-agent one. Until
 #: the actor is shipped, building it raises a ``ValueError`` that says how it is produced.
 COOLMAN_OPPONENT_FACTORY = "sb3_coolman.pretrained:make_coolman_opponent"
@@ -418,7 +418,7 @@ def _resolve_factory(name: str) -> Callable[..., Opponent]:
             raise
         if factory == DQN_OPPONENT_FACTORY:
             raise ValueError(
-                "The frozen DQN opponent checkpoint is not shipped yet (issue 5): opponent='dqn' needs "
+                "The frozen DQN opponent checkpoint is not shipped yet: opponent='dqn' needs "
                 f"{module_name}.{function_name}. Use opponent='random' or 'scripted', a path to a saved SB3 model, "
                 "or register_opponent('dqn', factory, overwrite=True)."
             ) from None
