@@ -39,7 +39,7 @@ from sb3_coolman.tuning.objective import DEFAULT_ALGO, ObjectiveSettings
 from sb3_coolman.tuning.samplers import OPTIONAL_PARAMS, SEARCH_SPACES
 from sb3_coolman.tuning.storage import is_rdb_url, journal_storage_error, storage_url
 from sb3_coolman.zoo.cli import StoreDict, run_cli
-from sb3_coolman.zoo.envs import ENV_IDS
+from sb3_coolman.zoo.envs import train_env_ids
 from sb3_coolman.zoo.hyperparams import HYPERPARAMS_DIR, load_hyperparams
 from sb3_coolman.zoo.runs import default_log_folder
 
@@ -48,7 +48,7 @@ DEFAULT_CONF = HYPERPARAMS_DIR / f"{DEFAULT_ALGO}.yml"
 
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--env", default="battle-8v8", help=f"env id, one of {sorted(ENV_IDS)} (default: battle-8v8)")
+    parser.add_argument("--env", default="battle-8v8", help=f"env id, one of {train_env_ids()} (default: battle-8v8)")
     parser.add_argument("--n-trials", type=int, default=50,
                         help="trials this worker runs, as in rl_zoo3 (default: 50); see --max-total-trials")
     parser.add_argument("--max-total-trials", type=int, default=None,
@@ -190,8 +190,8 @@ def main(argv: Optional[list[str]] = None) -> int:
     """
     parser = build_parser()
     args = parser.parse_args(argv)
-    if args.env not in ENV_IDS:
-        parser.error(f"unknown env id {args.env!r}; choose one of {sorted(ENV_IDS)}")
+    if args.env not in train_env_ids():
+        parser.error(f"unknown env id {args.env!r}; choose one of {train_env_ids()}")
     if args.storage is not None and "://" not in args.storage:
         parser.error(journal_storage_error(args.storage))
     if args.storage is not None and not is_rdb_url(args.storage):

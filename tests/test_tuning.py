@@ -50,7 +50,7 @@ from sb3_coolman.tuning.storage import (
     sqlite_url,
 )
 from sb3_coolman.tuning.study import _sampler_seed, check_study_settings, make_sampler, trial_rows
-from sb3_coolman.zoo.hyperparams import parse_policy_kwargs, parse_schedule, select_hyperparams
+from sb3_coolman.zoo.hyperparams import HYPERPARAMS_DIR, parse_policy_kwargs, parse_schedule, select_hyperparams
 
 REPO_ROOT = Path(__file__).resolve().parent.parent
 TUNE = REPO_ROOT / "tuning" / "tune.py"
@@ -752,3 +752,23 @@ def test_trials_are_scored_under_the_chosen_protocol(tmp_path, monkeypatch, eval
     with one_torch_thread():
         study = run_study(settings, StudyConfig(study_name="protocol", run_folder=tmp_path, n_trials=1), trainer=trainer)
     assert n_finished(study) == 1 and protocols == [eval_respawn] * 2
+
+
+def test_a_pettingzoo_env_id_is_tuned_on_its_mean_agent_return(tmp_path):
+    """simple-spread-n3 through the real objective: the group size comes from the env, the score is the mean return."""
+    pytest.importorskip("mpe2")
+    preset, _ = zoo.load_hyperparams("coolman_ppo", "simple-spread-n3", hyperparams_dir=HYPERPARAMS_DIR)
+    settings = ObjectiveSettings(env_id="simple-spread-n3", n_timesteps=192, n_evaluations=2, eval_episodes=2,
+                                 base_hyperparams={**preset, "n_envs": 1, "n_steps": 32, "batch_size": 48, "n_epochs": 1})
+    assert settings.n_agents == 3 and not settings.is_battle
+    config = StudyConfig(study_name="spread", run_folder=tmp_path, n_trials=1)
+    with one_torch_thread():
+        study = run_study(settings, config)
+    trial = study.trials[0]
+    assert trial.state == TrialState.COMPLETE and sorted(trial.intermediate_values) == [1, 2]
+    # simple_spread pays minus the distances every step: a 25-step episode's mean agent return is well below zero
+    assert trial.value < -1.0 and trial.user_attrs["evaluations"][-1]["episode_length"] == 25
+    written = write_summary(study, CoolmanObjective(settings), tmp_path)
+    best = yaml.safe_load(written["best_hyperparams"].read_text())
+    assert best["simple-spread-n3"]["policy"] == "MlpPolicy" and best["simple-spread-n3"]["env_kwargs"]["N"] == 3
+    assert "mean agent return" in written["best_hyperparams"].read_text().splitlines()[0]

@@ -96,6 +96,23 @@ battle-v4-selfplay:
   max_grad_norm: 0.5
   policy_kwargs: "dict(features_extractor_class=GridCNN, features_extractor_kwargs=dict(precision='auto'), optimizer_kwargs=fast_adam_kwargs(), share_features_extractor=False)"
 
+simple-spread-n6:
+  # simple_spread_v4 with 6 agents and 6 landmarks: the simple-spread-n3 settings, minibatches of whole groups of 6
+  <<: *simple-spread-n3
+  n_timesteps: !!float 1e6
+  batch_size: 768                 # 128 groups of 6 agents (8 copies x 6 agents = 48 slots, 6144 samples per rollout)
+
+adversarial-pursuit-n8:
+  # MAgent2's adversarial_pursuit_v4, 26 x 26 map: 8 learning predators against 16 random prey, 300-step episodes.
+  # Untuned: the simple-spread-n3 settings on the flattened (10, 10, 9) view, an entropy bonus for the 13 actions
+  <<: *simple-spread-n3
+  n_envs: 4                       # 4 copies x 8 predators = 32 slots
+  n_timesteps: !!float 1e6
+  n_steps: 128                    # 128 x 32 = 4096 samples per rollout
+  batch_size: 512                 # 64 groups of 8 agents
+  n_epochs: 4
+  ent_coef: 0.01
+
 simple-spread-n3-continuous:
   # simple_spread_v4 with Box actions (continuous_actions=True): the same settings, SB3's diagonal Gaussian actor
   <<: *simple-spread-n3

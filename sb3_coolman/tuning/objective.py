@@ -1,9 +1,10 @@
 """
-The objective of a tuning study: train CoolmanPPO on the battle for a budget of learner agent-steps, evaluating it
-``n_evaluations`` times on the way (the paper's mean reward, per agent and step, averaged over evaluation battles
-against the configured opponent: the project's metric from
-:func:`sb3_coolman.evaluation.evaluate_battle`); each evaluation goes to ``trial.report`` so that the pruner can stop a
-bad trial early, and the last one is the trial's value. A trial whose weights or evaluations stop being finite is
+The objective of a tuning study: train CoolmanPPO on an env id for a budget of learner agent-steps, evaluating it
+``n_evaluations`` times on the way; each evaluation goes to ``trial.report`` so that the pruner can stop a bad trial
+early, and the last one is the trial's value. On the battle the score is the paper's mean reward, per agent and step,
+averaged over evaluation battles against the configured opponent (:func:`sb3_coolman.evaluation.evaluate_battle`); on
+a PettingZoo env id (:data:`sb3_coolman.zoo.PARALLEL_ENV_IDS`) it is the mean agent return per episode
+(:func:`sb3_coolman.evaluation.evaluate`). A trial whose weights or evaluations stop being finite is
 pruned (``optuna.TrialPruned``), with the reason in its user attribute ``diverged``, instead of crashing the worker.
 
 The algorithm-specific part is one function with the signature of :data:`Trainer`, :func:`train_and_evaluate`:
@@ -14,6 +15,7 @@ function, so tuning another algorithm, or a cheap stand-in in process-level test
 
 import copy
 import dataclasses
+import functools
 import math
 import re
 from collections.abc import Sequence
@@ -29,7 +31,7 @@ from sb3_coolman.tuning.samplers import (
     sample_coolman_params,
 )
 from sb3_coolman.zoo.algos import get_algo_class
-from sb3_coolman.zoo.envs import get_env_kwargs
+from sb3_coolman.zoo.envs import PARALLEL_ENV_IDS, get_env_kwargs, make_parallel_env_id, parallel_env_fn
 from sb3_coolman.zoo.hyperparams import SCHEDULE_KEYS, preprocess_hyperparams, to_yaml_value
 
 #: The algorithm tuned by default (a key of :data:`sb3_coolman.zoo.ALGOS`).
@@ -56,14 +58,16 @@ class ObjectiveSettings:
     Everything a trial needs besides its sampled hyperparameters; fixed for a study (stored in the study, and checked
     when a study is resumed, because trials trained under different budgets are not comparable).
 
-    :param env_id: the battle's env id (a key of :data:`sb3_coolman.zoo.ENV_IDS`).
+    :param env_id: the env id: the battle's (a key of :data:`sb3_coolman.zoo.ENV_IDS`) or a PettingZoo env's (a key
+        of :data:`sb3_coolman.zoo.PARALLEL_ENV_IDS`).
     :param n_timesteps: training budget of one trial, in learner agent-steps (samples).
     :param n_evaluations: evaluations per trial, evenly spaced over the budget; the last one, on the final model, is
         the trial's value. Each is reported to the pruner.
-    :param eval_episodes: battles per evaluation.
+    :param eval_episodes: battles (episodes) per evaluation.
     :param base_hyperparams: the RL Zoo entry the sampled values are merged into (raw, as in the YAML file: schedules
         as ``lin_<value>`` strings, ``policy_kwargs`` as a string or a dict).
-    :param env_kwargs: battle keyword arguments over the env id's defaults (``opponent``, ``max_cycles``, ...).
+    :param env_kwargs: keyword arguments over the env id's defaults (the battle's ``opponent``, ``max_cycles``, ...;
+        a PettingZoo env factory's).
     :param include: optional search dimensions (see :data:`sb3_coolman.tuning.samplers.OPTIONAL_PARAMS`).
     :param algo: the algorithm (a key of :data:`sb3_coolman.zoo.ALGOS`).
     :param deterministic_eval: evaluate the greedy policy (the project's convention) rather than sampling.
@@ -102,7 +106,10 @@ class ObjectiveSettings:
 
     @property
     def battle_kwargs(self) -> dict[str, Any]:
-        """The battle's keyword arguments: the env id's, then the base entry's ``env_kwargs``, then ``env_kwargs``."""
+        """
+        The env's keyword arguments (the battle's, or a PettingZoo env factory's): the env id's, then the base
+        entry's ``env_kwargs``, then ``env_kwargs``.
+        """
         return {
             **get_env_kwargs(self.env_id),
             **dict(self.base_hyperparams.get("env_kwargs") or {}),
@@ -110,9 +117,16 @@ class ObjectiveSettings:
         }
 
     @property
+    def is_battle(self) -> bool:
+        """Whether the env id is the battle's (else a PettingZoo env's)."""
+        return self.env_id not in PARALLEL_ENV_IDS
+
+    @property
     def n_agents(self) -> int:
-        """Learner team size."""
-        return int(self.battle_kwargs["n_agents"])
+        """Learner team size (a PettingZoo env's critic group size, read from one copy of it)."""
+        if self.is_battle:
+            return int(self.battle_kwargs["n_agents"])
+        return _parallel_group_size(self.env_id, tuple(sorted(self.battle_kwargs.items(), key=lambda item: item[0])))
 
     @property
     def n_envs(self) -> int:
@@ -143,6 +157,60 @@ class ObjectiveSettings:
             "battle_kwargs": to_yaml_value(self.battle_kwargs),
         }
         return record
+
+
+@functools.lru_cache(maxsize=8)
+def _parallel_group_size(env_id: str, env_kwargs: tuple[tuple[str, Any], ...]) -> int:
+    """The critic group size of a PettingZoo env id with these factory arguments (one copy is made and closed)."""
+    env = make_parallel_env_id(env_id, dict(env_kwargs), n_envs=1, monitor=False)
+    try:
+        if env.n_agents is None:
+            raise ValueError(f"{env_id}: the learning teams have unequal sizes {env.group_sizes}; CoolmanPPO needs one size")
+        return int(env.n_agents)
+    finally:
+        env.close()
+
+
+def make_trial_env(settings: ObjectiveSettings, env_kwargs: dict[str, Any], n_envs: int, seed: Optional[int] = None) -> Any:
+    """
+    :param settings: the study's settings (its env id).
+    :param env_kwargs: the env's keyword arguments (:attr:`ObjectiveSettings.battle_kwargs` and the entry's).
+    :param n_envs: env copies.
+    :param seed: seed of the first reset.
+    :return: the training vec env of a trial: the battle's, or the PettingZoo env id's (without a monitor).
+    """
+    if settings.is_battle:
+        from sb3_coolman.envs import make_battle_vec_env
+
+        return make_battle_vec_env(n_envs=n_envs, seed=seed, **env_kwargs)
+    return make_parallel_env_id(settings.env_id, env_kwargs, n_envs=n_envs, seed=seed, monitor=False)
+
+
+def make_trial_evaluator(settings: ObjectiveSettings, env_kwargs: dict[str, Any],
+                         seed: Optional[int]) -> Callable[[Any], dict[str, Any]]:
+    """
+    :param settings: the study's settings (env id, episodes, greedy or not, protocol).
+    :param env_kwargs: the env's keyword arguments.
+    :param seed: seed of the evaluation episodes (the same for every trial and evaluation).
+    :return: ``evaluate(model) -> metrics`` with the score under ``mean_reward``: the battle's mean reward, or a
+        PettingZoo env's mean agent return per episode.
+    """
+    from sb3_coolman.evaluation import evaluate, evaluate_battle
+
+    if settings.is_battle:
+        battle_kwargs = {key: value for key, value in env_kwargs.items() if key != "respawn"}
+        return lambda model: evaluate_battle(model, n_episodes=settings.eval_episodes, respawn=settings.eval_respawn,
+                                             deterministic=settings.deterministic_eval, seed=seed, return_episodes=False,
+                                             **battle_kwargs)
+    env_fn, vec_env_kwargs = parallel_env_fn(settings.env_id, env_kwargs)
+
+    def evaluate_parallel(model: Any) -> dict[str, Any]:
+        result = evaluate(model, env_fn, n_episodes=settings.eval_episodes, seed=seed,
+                          deterministic=settings.deterministic_eval, **vec_env_kwargs)
+        return dict(mean_reward=result["mean_return"], episode_length=result["episode_length"],
+                    n_episodes=result["n_episodes"])
+
+    return evaluate_parallel
 
 
 # ----------------------------------------------------------------------------------------------------------------------
@@ -239,19 +307,17 @@ def check_budget(entry: dict[str, Any], settings: ObjectiveSettings) -> None:
 
 def check_base_entry(settings: ObjectiveSettings) -> None:
     """
-    Build the model of the base hyperparameters once, on the study's battle, before any trial: a typo in a key or a
+    Build the model of the base hyperparameters once, on the study's env, before any trial: a typo in a key or a
     value the algorithm refuses (``batch_size`` not a multiple of the team) is then an error of the command, not a
     failed trial 0 that the study records and keeps.
 
     :param settings: the study's settings.
     :raises ValueError: naming the bad hyperparameter and the fix.
     """
-    from sb3_coolman.envs import make_battle_vec_env
-
     entry = trial_entry({}, settings)
     algo_class = get_algo_class(settings.algo)
     algo_kwargs, zoo_settings = preprocess_hyperparams(entry, algo_class)
-    env = make_battle_vec_env(n_envs=zoo_settings["n_envs"], **{**settings.battle_kwargs, **zoo_settings["env_kwargs"]})
+    env = make_trial_env(settings, {**settings.battle_kwargs, **zoo_settings["env_kwargs"]}, zoo_settings["n_envs"])
     try:
         algo_class(zoo_settings["policy"], env, device="cpu", **algo_kwargs)
     except TypeError as error:
@@ -339,10 +405,10 @@ def train_and_evaluate(
     callbacks: Sequence[Any] = (),
 ) -> float:
     """
-    Train the configured algorithm (CoolmanPPO by default) on the battle for ``settings.n_timesteps`` agent-steps and
-    return its final mean reward (the paper's: per agent and step, averaged over battles), evaluated with
-    :func:`sb3_coolman.evaluation.evaluate_battle` (greedy actions, with respawn unless ``settings.eval_respawn`` is
-    false, ``settings.eval_episodes`` battles against the configured opponent).
+    Train the configured algorithm (CoolmanPPO by default) on the study's env for ``settings.n_timesteps`` agent-steps
+    and return its final score (:func:`make_trial_evaluator`: on the battle the paper's mean reward, per agent and
+    step, averaged over ``settings.eval_episodes`` battles against the configured opponent, greedy, with respawn
+    unless ``settings.eval_respawn`` is false; on a PettingZoo env the mean agent return per episode).
 
     :param entry: the trial's RL Zoo entry (see :func:`trial_entry`).
     :param settings: the study's settings.
@@ -354,28 +420,17 @@ def train_and_evaluate(
     :return: the final evaluation's mean reward.
     :raises DivergenceError: when the weights or an evaluation stop being finite.
     """
-    from sb3_coolman.envs import make_battle_vec_env
-    from sb3_coolman.evaluation import evaluate_battle
-
     algo_class = get_algo_class(settings.algo)
     algo_kwargs, zoo_settings = preprocess_hyperparams(entry, algo_class)
-    battle_kwargs = {**settings.battle_kwargs, **zoo_settings["env_kwargs"]}
+    env_kwargs = {**settings.battle_kwargs, **zoo_settings["env_kwargs"]}
     check_budget(entry, settings)
     eval_seed = None if settings.seed is None else int(settings.seed) + 10_000
+    play = make_trial_evaluator(settings, env_kwargs, eval_seed)
 
     def evaluate(model: Any) -> dict[str, float]:
-        result = evaluate_battle(
-            model,
-            n_episodes=settings.eval_episodes,
-            deterministic=settings.deterministic_eval,
-            respawn=settings.eval_respawn,
-            seed=eval_seed,
-            return_episodes=False,
-            **{key: value for key, value in battle_kwargs.items() if key != "respawn"},
-        )
-        return _finite_metrics(result)
+        return _finite_metrics(play(model))
 
-    env = make_battle_vec_env(n_envs=zoo_settings["n_envs"], seed=seed, **battle_kwargs)
+    env = make_trial_env(settings, env_kwargs, zoo_settings["n_envs"], seed)
     try:
         model = algo_class(zoo_settings["policy"], env, seed=seed, device=settings.device, verbose=settings.verbose,
                            **algo_kwargs)

@@ -42,7 +42,7 @@ from optuna.study import MaxTrialsCallback
 from optuna.trial import FrozenTrial, TrialState
 from stable_baselines3.common.utils import get_device
 
-from sb3_coolman.common.files import replace_atomically
+from sb3_coolman.common.files import replace_atomically, write_text_atomically
 from sb3_coolman.common.precision import machine_summary, precision_name, resolve_precision
 from sb3_coolman.provenance import git_commit_paths
 from sb3_coolman.tuning.objective import CoolmanObjective, ObjectiveSettings, Trainer
@@ -588,22 +588,25 @@ def write_best_hyperparams(
     if isinstance(entry["n_timesteps"], float) and entry["n_timesteps"].is_integer():
         entry["n_timesteps"] = int(entry["n_timesteps"])  # YAML's 2e6 is a float; train.py takes either
     entry.setdefault("policy", "CnnPolicy")
-    # the battle the trials were scored on (the env id's, the base entry's and --env-kwargs), so that train.py trains on it
+    # the env the trials were scored on (the env id's, the base entry's and --env-kwargs), so that train.py trains on it
     entry["env_kwargs"] = {**settings.battle_kwargs, **dict(entry.get("env_kwargs") or {})}
     path = Path(path)
     actions = "greedy" if settings.deterministic_eval else "stochastic"
-    opponent = settings.battle_kwargs.get("opponent")
+    if settings.is_battle:
+        score = f"mean reward {best.value:.4g} (per agent and step, averaged over the evaluation battles)"
+        opponent = settings.battle_kwargs.get("opponent")
+        episodes = f"{settings.eval_episodes} evaluation battle(s), {actions} actions, against {opponent!r}"
+    else:
+        score = f"mean agent return {best.value:.4g} (per episode, averaged over the evaluation episodes)"
+        episodes = f"{settings.eval_episodes} evaluation episode(s), {actions} actions"
     header = [
-        f"# Best trial of Optuna study {study.study_name!r}: trial {best.number}, mean reward {best.value:.4g} "
-        "(per agent and step, averaged over the evaluation battles)",
-        f"# (after {settings.n_timesteps} agent-steps; {settings.eval_episodes} evaluation battle(s), {actions} actions, "
-        f"against {opponent!r}).",
+        f"# Best trial of Optuna study {study.study_name!r}: trial {best.number}, {score}",
+        f"# (after {settings.n_timesteps} agent-steps; {episodes}).",
         f"# Tuned: {', '.join(sorted(best.params))}. Written {datetime.datetime.now().isoformat(timespec='seconds')}.",
         f"# Train: python examples/train.py --algo {settings.algo} --env {settings.env_id} -conf {path.name}",
     ]
     body = yaml.safe_dump({settings.env_id: to_yaml_value(entry)}, sort_keys=False)
-    path.write_text("\n".join(header) + "\n" + body)
-    return path
+    return write_text_atomically(path, "\n".join(header) + "\n" + body)
 
 
 def write_summary(study: optuna.Study, objective: CoolmanObjective, folder: Union[str, Path]) -> dict[str, Any]:

@@ -36,6 +36,10 @@ ENV_IDS: dict[str, dict[str, Any]] = {
 #: - ``simple-spread-n3``: MPE's cooperative navigation (``mpe2``, the ``mpe`` extra), 3 agents, one team, 25-step
 #:   episodes that all end by time limit; obs features 2-3 are the agent's own position;
 #: - ``simple-spread-n3-continuous``: the same with Box actions (five forces in [0, 1]);
+#: - ``simple-spread-n6``: the same task with 6 agents and 6 landmarks;
+#: - ``adversarial-pursuit-n8``: MAgent2's adversarial_pursuit_v4 on a 26 x 26 map: 8 predators (one team, they
+#:   learn) tag 16 prey that move at random, 300-step episodes; a predator gets +1 for a tag and -0.2 for any attack;
+#:   ``minimap_mode=True`` puts the agent's position in the last two channels;
 #: - ``multiwalker-n3``: SISL's multiwalker_v10 (Box2D, the ``sisl`` extra), 3 walkers carrying a package, Box actions
 #:   (four joint torques in [-1, 1]), one team;
 #: - ``battle-v4-selfplay``: MAgent2's stock battle on a 16 x 16 map (6 v 6), both teams learn with one shared policy, a
@@ -50,6 +54,16 @@ PARALLEL_ENV_IDS: dict[str, dict[str, Any]] = {
         entry_point="mpe2.simple_spread_v4:parallel_env",
         env_kwargs=dict(N=3, max_cycles=25, continuous_actions=True),
         vec_env_kwargs=dict(position_channels=(2, 3)),
+    ),
+    "simple-spread-n6": dict(
+        entry_point="mpe2.simple_spread_v4:parallel_env",
+        env_kwargs=dict(N=6, max_cycles=25, continuous_actions=False),
+        vec_env_kwargs=dict(position_channels=(2, 3)),
+    ),
+    "adversarial-pursuit-n8": dict(
+        entry_point="magent2.environments.adversarial_pursuit_v4:parallel_env",
+        env_kwargs=dict(map_size=26, minimap_mode=True, max_cycles=300),
+        vec_env_kwargs=dict(learning_teams=["predator"]),
     ),
     "multiwalker-n3": dict(
         entry_point="pettingzoo.sisl.multiwalker_v10:parallel_env",
