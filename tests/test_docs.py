@@ -88,9 +88,9 @@ def test_the_check_names_a_block_that_differs(tmp_path, capsys):
             target = root / source.relative_to(REPO_ROOT)
             target.parent.mkdir(parents=True, exist_ok=True)
             target.write_bytes(source.read_bytes())
-    for name in ("table4.md", "table1.md"):
-        (root / "docs/results/campaign/paper" / name).write_text(
-            (REPO_ROOT / "docs/results/campaign/paper" / name).read_text())
+    for name in ("campaign/paper/table4.md", "campaign/paper/table1.md", "critics/summary.md"):
+        (root / "docs/results" / name).parent.mkdir(parents=True, exist_ok=True)
+        (root / "docs/results" / name).write_text((REPO_ROOT / "docs/results" / name).read_text())
     assert tables.main(["--all", "--check", "--root", str(root)]) == 0
     readme = root / "README.md"
     text = readme.read_text()
@@ -129,7 +129,7 @@ SETUP_CONSTANTS = {"0.996", "0.155", "0.062"}
 
 
 @pytest.mark.parametrize("document", ["README.md", "docs/RESULTS.md", "docs/results/200k.md", "docs/OPPONENT.md",
-                                      "docs/results/mpe_critic.md"])
+                                      "docs/results/mpe_critic.md", "docs/results/critics.md"])
 def test_the_figures_a_page_quotes_are_in_its_generated_tables(document):
     """Every measured figure with three decimals (mean rewards) and every p-value in a page's text is one of its
     generated tables' cells; the README quotes none outside its generated table."""

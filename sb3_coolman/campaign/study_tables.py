@@ -230,3 +230,12 @@ def mpe_remedies(folder: Path, n_agents: int = 6) -> list[str]:
         lines.append(f"| `{variant}` | {change} | {seeds} | {number(float(np.mean(scores)), 1)} | "
                      f"{number(float(np.mean(values_of(members, 'explained_variance'))), 2)} |")
     return lines
+
+
+def critic_study(folder: Path) -> list[str]:
+    """The critic study's tables (``python -m sb3_coolman.campaign.critic_study``): its ``summary.md`` without the title."""
+    path = folder / "summary.md"
+    if not path.is_file():
+        return []
+    lines = path.read_text().splitlines()
+    return lines[2:] if lines and lines[0].startswith("# ") else lines

@@ -12,7 +12,8 @@ A generated block of a document lies between ``<!-- name -->`` (or ``<!-- name: 
 ``<!-- /name -->``; the text around it is the document's own. ``--all`` refreshes, under ``--root`` (default: the
 working directory), the blocks of :data:`PROJECT_BLOCKS`: README.md's results table, docs/RESULTS.md's Table 4,
 comparisons, Table 1 and tuning trials, docs/results/200k.md's tables, docs/OPPONENT.md's ladder table and
-docs/results/mpe_critic.md's tables (from ``benchmarks/results/mpe_critic*``).
+docs/results/mpe_critic.md's tables (from ``benchmarks/results/mpe_critic*``) and docs/results/critics.md's (from the
+critic study's ``docs/results/critics/summary.md``).
 
 Table 4: every figure is a mean over the entry's finished seeds with Student's t 95% interval over seeds
 (:func:`sb3_coolman.evaluation.t_interval`, not cut to the quantity's range, as the campaign's ``summary.md``; none
@@ -34,6 +35,7 @@ from typing import Any, Callable, Optional
 import numpy as np
 
 from sb3_coolman.campaign.study_tables import (
+    critic_study,
     groups_200k,
     ladder_team,
     mpe_comparison,
@@ -328,6 +330,7 @@ PROJECT_BLOCKS: list[tuple[str, str, Callable[[Path], list[str]]]] = [
      lambda root: mpe_diagnostics([root / "benchmarks/results/mpe_critic",
                                    root / "benchmarks/results/mpe_critic_diagnostics"])),
     ("docs/results/mpe_critic.md", "mpe remedies", lambda root: mpe_remedies(root / "benchmarks/results/mpe_critic_screen")),
+    ("docs/results/critics.md", "critic study", lambda root: critic_study(root / "docs/results/critics")),
 ]
 
 
