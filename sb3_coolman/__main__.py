@@ -14,6 +14,7 @@ COMMANDS = {
     "enjoy": "sb3_coolman.enjoy",
     "scale": "sb3_coolman.scale",
     "tune": "sb3_coolman.tune",
+    "train_opponent": "sb3_coolman.train_opponent",
     "campaign": "sb3_coolman.campaign",
     "plot": "sb3_coolman.plot_curves",
     "quickstart": "sb3_coolman.quickstart",

@@ -314,14 +314,27 @@ def load(name: str, device: Union[str, th.device] = "cpu") -> PretrainedTeam:
     json_path, _ = _paths(name)
     if PRETRAINED[name]["kind"] == "actor":
         return load_actor(json_path, device=device, name=name)
+    return load_q_team(json_path, device=device, name=name)
+
+
+def load_q_team(path: Union[str, Path], device: Union[str, th.device] = "cpu", name: Optional[str] = None
+                ) -> PretrainedTeam:
+    """
+    Load a Q-network export (``sb3_coolman.train_opponent``'s) as a greedy learner (red) team, unmirrored: red is the
+    side it was trained on.
+
+    :param path: its JSON.
+    :param device: torch device.
+    :param name: the team's name (default: the path).
+    :return: the team.
+    """
     from sb3_coolman.envs.dqn_opponent import load_q_network, spec_spaces
     from sb3_coolman.envs.dqn_opponent import read_spec as read_q_spec
 
-    spec = read_q_spec(json_path)
+    spec = read_q_spec(path)
     observation_space, action_space = spec_spaces(spec)
-    # the Q-network was trained as the red team, which is the learner's side: no mirroring
-    return PretrainedTeam(name, load_q_network(spec, device), spec, observation_space, action_space, True, None,
-                          th.device(device))
+    return PretrainedTeam(name or str(path), load_q_network(spec, device), spec, observation_space, action_space, True,
+                          None, th.device(device))
 
 
 #: How the scripts name a shipped team where they take a model path (``scale.py --models pretrained:dqn-battle-8v8``).

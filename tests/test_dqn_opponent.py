@@ -15,6 +15,7 @@ import torch as th
 from conftest import import_script
 from gymnasium import spaces
 
+from sb3_coolman import pretrained, train_opponent
 from sb3_coolman.envs import BattleEnv, OpponentInputs, make_battle_vec_env, make_opponent
 from sb3_coolman.envs.battle import OBSERVATION_SHAPE, POSITION_CHANNELS
 from sb3_coolman.envs.dqn_opponent import (
@@ -25,15 +26,12 @@ from sb3_coolman.envs.dqn_opponent import (
     mirror_observations,
 )
 from sb3_coolman.envs.opponents import ATTACK_ACTION_BASE, ATTACK_OFFSETS, MOVE_OFFSETS
+from sb3_coolman.zoo.runs import list_checkpoints
 
 REPO_ROOT = Path(__file__).resolve().parent.parent
 SHIPPED_WEIGHTS = CHECKPOINT_DIR / f"{CHECKPOINT_NAME}.pt"
 SHIPPED_SPEC = CHECKPOINT_DIR / f"{CHECKPOINT_NAME}.json"
 OBSERVATION_SPACE = spaces.Box(0.0, 2.0, shape=OBSERVATION_SHAPE, dtype=np.float32)
-
-
-def load_train_opponent_script():
-    return import_script("examples", "train_opponent")
 
 
 # ---------------------------------------------------------------------------------------------------------------------
@@ -138,7 +136,7 @@ def test_export_round_trip_gives_the_models_greedy_actions(tmp_path):
     env = make_battle_vec_env(n_envs=1, seed=0, n_agents=3, n_opponents=3, map_size=10, max_cycles=10)
     model = DQN("MlpPolicy", env, buffer_size=1_000, device="cpu", seed=0,
                 policy_kwargs=dict(features_extractor_class=GridCNN, net_arch=[]))
-    weights, spec_path = load_train_opponent_script().export_q_network(model, tmp_path, metadata=dict(agent_steps=0))
+    weights, spec_path = train_opponent.export_q_network(model, tmp_path, metadata=dict(agent_steps=0))
     assert weights.stat().st_size < 5 * 1024 * 1024
     observations = env.reset()
     inputs = OpponentInputs.from_arrays(observations, np.zeros((3, 2)), np.zeros((3, 2)))
@@ -196,38 +194,25 @@ def test_mirrored_blue_view_is_the_red_view_of_the_mirrored_battle(map_size):
         np.testing.assert_allclose(blue_views[k], red_views[red_index[(map_size - 1 - x, y)]], atol=1e-6)
 
 
-class ShippedNetworkAsLearner:
-    """The shipped Q-network driving the learner (red) team, unmirrored: red is the side it was trained on."""
-
-    def __init__(self) -> None:
-        self.opponent = DQNOpponent(mirror=False)
-        self.observation_space = self.opponent.observation_space
-        self.action_space = self.opponent.action_space
-
-    def predict(self, observation, state=None, episode_start=None, deterministic=True):
-        return self.opponent.q_values(observation).argmax(axis=1), state
-
-
 @pytest.mark.slow
 def test_self_play_of_the_shipped_network_is_symmetric():
     # With mirroring, the same network on both sides plays a mirror-symmetric game: kills and deaths balance.
     # (Without mirroring, blue sees positions it never saw in training and loses clearly.)
     from sb3_coolman.evaluation import evaluate_battle
 
-    results = evaluate_battle(ShippedNetworkAsLearner(), n_episodes=4, respawn=True, opponent="dqn", max_cycles=200)
+    results = evaluate_battle(pretrained.load("dqn-battle-8v8"), n_episodes=4, respawn=True, opponent="dqn", max_cycles=200)
     total = results["hits"] + results["expired"]
     assert total > 0 and abs(results["hits"] - results["expired"]) / total < 0.25, results
 
 
-def test_train_opponent_script_checkpoints_resumes_and_exports(tmp_path, capsys):
-    script = load_train_opponent_script()
+def test_train_opponent_checkpoints_resumes_and_exports(tmp_path, capsys):
     common = ["--learning-starts", "64", "--buffer-size", "2000", "--batch-size", "16", "--save-freq", "128",
               "--random-fraction", "0.5", "--log-dir", str(tmp_path / "run"), "--export-dir", str(tmp_path / "export"),
               "--evaluate-episodes", "0"]
-    assert script.main(["--total-steps", "256", *common]) == 0
-    assert sorted(steps for steps, _ in script.list_checkpoints(tmp_path / "run"))[-1] == 256
+    assert train_opponent.cli(["--total-steps", "256", *common]) == 0
+    assert list_checkpoints(tmp_path / "run")[-1][0] == 256
     # run again with a larger budget: it resumes from the 256-step checkpoint instead of starting over
-    assert script.main(["--total-steps", "384", *common]) == 0
+    assert train_opponent.main(["--total-steps", "384", *common]) == tmp_path / "export" / f"{CHECKPOINT_NAME}.json"
     assert "Resuming from" in capsys.readouterr().out
     spec = json.loads((tmp_path / "export" / f"{CHECKPOINT_NAME}.json").read_text())
     assert spec["training"]["agent_steps"] == 384

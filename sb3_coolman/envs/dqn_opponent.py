@@ -2,9 +2,10 @@
 The frozen DQN opponent shipped with the package: ``BattleEnv(opponent="dqn")``.
 
 The CooLMAN paper evaluates against an "enemy army pre-trained using DQN". MAgent's pretrained battle models are
-gone, so the project trains its own (``examples/train_opponent.py``; how, and how strong it is: ``docs/OPPONENT.md``)
-and ships only the Q-network's weights (``opponents/dqn_battle_8v8.pt``: the GridCNN encoder and the linear Q-head,
-no target network, no optimizer state) with a JSON of its spaces and architecture (``opponents/dqn_battle_8v8.json``).
+gone, so the project trains its own (``python -m sb3_coolman.train_opponent``; how, and how strong it is:
+``docs/OPPONENT.md``) and ships only the Q-network's weights (``opponents/dqn_battle_8v8.pt``: the GridCNN encoder and
+the linear Q-head, no target network, no optimizer state) with a JSON of its spaces and architecture
+(``opponents/dqn_battle_8v8.json``).
 Nothing is loaded at import: the weights are read (offline, from the installed package) when an opponent is built.
 
 The network was trained as the red (left) team. As the blue team it starts on the right half, so by default every
@@ -169,7 +170,7 @@ def read_spec(path: Optional[Union[str, Path]] = None) -> dict[str, Any]:
     if not path.is_file():
         raise ValueError(
             f"The DQN opponent's spec {path} is missing: the package was installed without its data, or the opponent "
-            "has not been exported yet (python examples/train_opponent.py). Use opponent='random' or 'scripted'."
+            "has not been exported yet (python -m sb3_coolman.train_opponent). Use opponent='random' or 'scripted'."
         )
     spec = json.loads(path.read_text())
     if spec.get("format_version") not in SUPPORTED_FORMAT_VERSIONS:
