@@ -10,7 +10,6 @@ over repeats is reported with its ratio to SB3's PPO. ``ippo`` is CoolmanPPO set
 """
 
 import argparse
-import json
 import os
 import platform
 import sys
@@ -20,17 +19,13 @@ from typing import Any, Optional
 
 import numpy as np
 import torch as th
+from _harness import RESULTS, cpu_flags, interleaved, load_average, write_results
+from stable_baselines3 import PPO
+from stable_baselines3.common.vec_env import VecMonitor
 
-BENCHMARKS = Path(__file__).resolve().parent
-sys.path.insert(0, str(BENCHMARKS.parent))
-
-from stable_baselines3 import PPO  # noqa: E402
-from stable_baselines3.common.vec_env import VecMonitor  # noqa: E402
-
-from sb3_coolman import CoolmanPPO  # noqa: E402
-from sb3_coolman.common.files import write_text_atomically  # noqa: E402
-from sb3_coolman.common.precision import cpu_model_name  # noqa: E402
-from sb3_coolman.envs.cooperative import TeammateBitsVecEnv  # noqa: E402
+from sb3_coolman import CoolmanPPO
+from sb3_coolman.common.precision import cpu_model_name
+from sb3_coolman.envs.cooperative import TeammateBitsVecEnv
 
 SETTINGS = dict(n_steps=128, batch_size=384, n_epochs=10, verbose=0)
 #: variant -> (algorithm, its keyword arguments beyond SETTINGS)
@@ -61,21 +56,15 @@ def main(argv: Optional[list[str]] = None) -> int:
     parser.add_argument("--steps", type=int, default=6 * 3072, help="agent-steps per repeat (a rollout is 3,072)")
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--variants", nargs="+", default=list(VARIANTS), choices=list(VARIANTS))
-    parser.add_argument("--out", type=Path, default=BENCHMARKS / "results" / "bench_critics")
+    parser.add_argument("--out", type=Path, default=RESULTS / "bench_critics")
     args = parser.parse_args(argv)
     th.set_num_threads(1)
-    rates: dict[str, list[float]] = {variant: [] for variant in args.variants}
-    for repeat in range(args.repeats):
-        for variant in args.variants:  # interleaved: a load change hits every variant alike
-            rates[variant].append(rate(variant, args.steps, seed=repeat))
-            print(f"{variant} repeat {repeat}: {rates[variant][-1]:.0f} agent-steps/s", flush=True)
+    rates = interleaved(args.variants, args.repeats, lambda variant, repeat: rate(variant, args.steps, seed=repeat))
     medians = {variant: float(np.median(values)) for variant, values in rates.items()}
     baseline = medians.get("ppo")
-    flags = sorted({flag for line in open("/proc/cpuinfo") if line.startswith("flags") for flag in line.split()
-                    if flag in ("avx2", "avx512f", "avx512_bf16", "amx_bf16")}) if os.path.exists("/proc/cpuinfo") else []
+    flags, load = cpu_flags(), load_average()
     machine = dict(cpu=cpu_model_name(), cpu_flags=flags, cpu_count=os.cpu_count(), torch=th.__version__,
-                   python=platform.python_version(), torch_threads=1,
-                   load_average_1min=round(os.getloadavg()[0], 2) if hasattr(os, "getloadavg") else None)
+                   python=platform.python_version(), torch_threads=1, load_average_1min=round(load[0], 2) if load else None)
     record = dict(settings=SETTINGS, env="TeammateBitsVecEnv(8 copies, 3 agents)", steps=args.steps,
                   repeats=args.repeats, rates=rates, medians=medians, machine=machine)
     lines = ["# What each group critic costs", "",
@@ -89,9 +78,7 @@ def main(argv: Optional[list[str]] = None) -> int:
         ratio = f"{medians[variant] / baseline:.2f}" if baseline else ""
         per_repeat = ", ".join(f"{value:.0f}" for value in rates[variant])
         lines.append(f"| {variant} | {medians[variant]:.0f} | {per_repeat} | {ratio} |")
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    write_text_atomically(args.out.with_suffix(".json"), json.dumps(record, indent=1))
-    write_text_atomically(args.out.with_suffix(".md"), "\n".join(lines) + "\n")
+    write_results(args.out.stem, "\n".join(lines) + "\n", record, folder=args.out.parent, indent=1)
     print("\n".join(lines))
     return 0
 

@@ -18,24 +18,16 @@ medians and the median of per-round ratios.
 """
 
 import argparse
-import json
 import statistics
-import sys
-from pathlib import Path
 from typing import Any, Callable, Dict, List
 
+import bench_train
 import numpy as np
 import torch as th
+from _harness import commit, median_ms, write_results
 
-BENCHMARKS = Path(__file__).resolve().parent
-sys.path.insert(0, str(BENCHMARKS.parent))
-sys.path.insert(0, str(BENCHMARKS))
-
-import bench_train  # noqa: E402
-from bench_heat import median_ms  # noqa: E402
-
-from sb3_coolman.baselines import dgn_policies  # noqa: E402
-from sb3_coolman.baselines.dgn_policies import RelationLayer, nearest_neighbors  # noqa: E402
+from sb3_coolman.baselines import dgn_policies
+from sb3_coolman.baselines.dgn_policies import RelationLayer, nearest_neighbors
 
 PATHS = {"dense": dgn_policies.DENSE_ATTENTION_MAX_AGENTS, "gathered": 0}
 
@@ -118,16 +110,14 @@ def main(argv: List[str] = None) -> Dict[str, Any]:
     runs = end_to_end(args.rounds, lambda line: print(line, flush=True))
     results = dict(
         command="python benchmarks/bench_dgn_attention.py" + (f" --rounds {args.rounds}" if args.rounds != 4 else ""),
-        torch=th.__version__, commit=bench_train.git_commit(),
+        torch=th.__version__, commit=commit(),
         layer_ms=layer, end_to_end_agent_steps_per_s=runs,
         median_ratio=statistics.median(a / b for a, b in zip(runs["dense"], runs["gathered"])),
     )
     text = markdown(results)
     print(text)
     if not args.no_write:
-        results_dir = BENCHMARKS / "results"
-        (results_dir / "bench_dgn_attention.md").write_text(text)
-        (results_dir / "bench_dgn_attention.json").write_text(json.dumps(results, indent=2))
+        write_results("bench_dgn_attention", text, results)
     return results
 
 

@@ -18,18 +18,16 @@ reported. Usage::
 """
 
 import argparse
-import json
 import os
 import platform
 import statistics
 import sys
 import time
-from pathlib import Path
 from typing import Callable, Dict, List
 
 import numpy as np
+from _harness import RESULTS, load_average, write_results
 
-RESULTS_DIR = Path(__file__).resolve().parent / "results"
 OURS = "BattleEnv 12v12 (random opponent)"
 STOCK_DEFAULT = "stock battle_v4 (minimap_mode=False, default)"
 STOCK_MINIMAP = "stock battle_v4 (minimap_mode=True)"
@@ -116,7 +114,7 @@ def main(argv: List[str] = None) -> Dict:
     import torch
 
     torch.set_num_threads(1)
-    load_at_start = list(os.getloadavg())
+    load_at_start = load_average()
     from magent2.environments import battle_v4
 
     from sb3_coolman.envs import BattleEnv
@@ -162,7 +160,7 @@ def main(argv: List[str] = None) -> Dict:
             "python": sys.version.split()[0],
             "torch_threads": torch.get_num_threads(),
             "load_average_1_5_15_min_at_start": load_at_start,
-            "load_average_1_5_15_min_at_end": list(os.getloadavg()),
+            "load_average_1_5_15_min_at_end": load_average(),
         },
         "settings": vars(args),
         "env_agent_steps_per_s": {"median": env_medians, "runs": env_runs},
@@ -212,10 +210,8 @@ def main(argv: List[str] = None) -> Dict:
     report = "\n".join(lines) + "\n"
     print(report)
     if not args.no_write:
-        RESULTS_DIR.mkdir(parents=True, exist_ok=True)
-        (RESULTS_DIR / "bench_env.md").write_text(report)
-        (RESULTS_DIR / "bench_env.json").write_text(json.dumps(results, indent=2) + "\n")
-        print(f"wrote {RESULTS_DIR / 'bench_env.md'} and {RESULTS_DIR / 'bench_env.json'}")
+        write_results("bench_env", report, results)
+        print(f"wrote {RESULTS / 'bench_env.md'} and {RESULTS / 'bench_env.json'}")
     return results
 
 

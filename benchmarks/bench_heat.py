@@ -21,38 +21,19 @@ Usage::
 """
 
 import argparse
-import json
 import math
 import os
 import platform
-import statistics
-import subprocess
 import time
-from pathlib import Path
-from typing import Callable
 
 import torch as th
+from _harness import RESULTS, commit, median_ms, write_results
 
 from sb3_coolman.common.critic import HeatDiffusedCritic
 
 SIZES = ((64, 8), (64, 32), (64, 100), (1, 100), (1, 1000))
 GOAL_MS_1000 = 25.0
 GOAL_RATIO = 12.0
-RESULTS = Path(__file__).resolve().parent / "results"
-
-
-def median_ms(
-    function: Callable[[], None], repeats: int, warmup: int, clock: Callable[[], float] = time.perf_counter
-) -> float:
-    """Median time of ``function`` in milliseconds on ``clock``, after ``warmup`` untimed calls."""
-    for _ in range(warmup):
-        function()
-    times = []
-    for _ in range(repeats):
-        start = clock()
-        function()
-        times.append(clock() - start)
-    return statistics.median(times) * 1e3
 
 
 def make_calls(batch_size: int, n_agents: int, features_dim: int, n_channels: int) -> tuple:
@@ -73,23 +54,6 @@ def make_calls(batch_size: int, n_agents: int, features_dim: int, n_channels: in
         critic(embeddings, mask, positions).sum().backward()
 
     return forward, forward_backward, "dense" if n_agents <= critic.max_dense_agents else "scalable"
-
-
-def git_commit() -> str:
-    """The short commit of the working tree (with "+changes" if it has any), or "unknown"."""
-    try:
-        root = Path(__file__).resolve().parent
-        commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=root, capture_output=True, text=True, check=True)
-        dirty = subprocess.run(
-            ["git", "status", "--porcelain", "--", "sb3_coolman/common", "benchmarks/bench_heat.py"],
-            cwd=root.parent,
-            capture_output=True,
-            text=True,
-            check=True,
-        )
-        return commit.stdout.strip() + ("+changes" if dirty.stdout.strip() else "")
-    except (OSError, subprocess.CalledProcessError):
-        return "unknown"
 
 
 def main() -> None:
@@ -149,7 +113,7 @@ def main() -> None:
         },
     }
     environment = {
-        "commit": git_commit(),
+        "commit": commit("sb3_coolman/common", "benchmarks/bench_heat.py"),
         "torch": th.__version__,
         "threads": args.threads,
         "cpu_count": os.cpu_count(),
@@ -190,10 +154,7 @@ def main() -> None:
     report = "\n".join(lines) + "\n"
     print(report)
     if not args.no_write:
-        RESULTS.mkdir(parents=True, exist_ok=True)
-        (RESULTS / "bench_heat.md").write_text(report)
-        payload = {"environment": environment, "results": rows, "goals": goals}
-        (RESULTS / "bench_heat.json").write_text(json.dumps(payload, indent=2) + "\n")
+        write_results("bench_heat", report, {"environment": environment, "results": rows, "goals": goals})
         print(f"written to {RESULTS / 'bench_heat.md'} and {RESULTS / 'bench_heat.json'}")
 
 

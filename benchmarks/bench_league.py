@@ -11,22 +11,17 @@ fresh model for ``--steps`` agent-steps; the median over repeats is reported.
 """
 
 import argparse
-import json
 import platform
-import sys
 import time
-from pathlib import Path
 from typing import Any, Optional
 
 import numpy as np
 import torch as th
+from _harness import interleaved, write_results
 
-BENCHMARKS = Path(__file__).resolve().parent
-sys.path.insert(0, str(BENCHMARKS.parent))
-
-from sb3_coolman import CoolmanPPO  # noqa: E402
-from sb3_coolman.common.precision import auto_cpu_precision, cpu_bf16_support, cpu_model_name  # noqa: E402
-from sb3_coolman.envs import LEAGUES, League, LeagueCallback, make_battle_vec_env  # noqa: E402
+from sb3_coolman import CoolmanPPO
+from sb3_coolman.common.precision import auto_cpu_precision, cpu_bf16_support, cpu_model_name
+from sb3_coolman.envs import LEAGUES, League, LeagueCallback, make_battle_vec_env
 
 BATTLE = dict(n_agents=8, n_opponents=8, map_size=12, max_cycles=500, respawn=True)
 MODEL = dict(n_steps=64, batch_size=512, n_epochs=4, gamma=0.96, learning_rate=3e-4, ent_coef=0.01, tau=0.01,
@@ -67,12 +62,9 @@ def main(argv: Optional[list[str]] = None) -> dict[str, Any]:
     parser.add_argument("--no-write", action="store_true", help="print only")
     args = parser.parse_args(argv)
     th.set_num_threads(1)
-    rates: dict[str, list[float]] = {"dqn": [], "league": []}
     drawn: dict[str, int] = {}
-    for repeat in range(args.repeats):
-        for opponent in ("dqn", "league"):  # interleaved, so that a busy spell of the machine hits both
-            rates[opponent].append(rate(opponent, args.steps, seed=repeat, n_envs=args.n_envs, drawn=drawn))
-            print(f"repeat {repeat} {opponent}: {rates[opponent][-1]:.0f} agent-steps/s", flush=True)
+    rates = interleaved(("dqn", "league"), args.repeats,
+                        lambda opponent, repeat: rate(opponent, args.steps, seed=repeat, n_envs=args.n_envs, drawn=drawn))
     medians = {opponent: float(np.median(values)) for opponent, values in rates.items()}
     ratio = medians["league"] / medians["dqn"]
     result = dict(rates=rates, medians=medians, ratio=ratio, league_battles=drawn, steps=args.steps,
@@ -92,9 +84,7 @@ def main(argv: Optional[list[str]] = None) -> dict[str, Any]:
     ]
     print("\n".join(lines))
     if not args.no_write:
-        results = BENCHMARKS / "results"
-        (results / "bench_league.json").write_text(json.dumps(result, indent=1))
-        (results / "bench_league.md").write_text("\n".join(lines) + "\n")
+        write_results("bench_league", "\n".join(lines) + "\n", result, indent=1)
     return result
 
 

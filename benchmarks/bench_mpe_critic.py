@@ -33,6 +33,7 @@ from pathlib import Path
 from typing import Any, Optional
 
 import numpy as np
+from _harness import cpu_flags
 from stable_baselines3.common.vec_env import VecEnvWrapper
 
 from sb3_coolman.common.files import write_text_atomically
@@ -379,8 +380,7 @@ def main(argv: Optional[list[str]] = None) -> int:
     from sb3_coolman.common.precision import cpu_model_name
 
     table = summarise(args.out, args.n_agents, args.variants)
-    flags = sorted({flag for line in open("/proc/cpuinfo") if line.startswith("flags") for flag in line.split()
-                    if flag in ("avx2", "avx512f", "avx512_bf16", "amx_bf16")}) if os.path.exists("/proc/cpuinfo") else []
+    flags = cpu_flags()
     # the command that produces the runs (a --summary-only pass only redraws their tables)
     command = [word for word in (sys.argv[1:] if argv is None else argv) if word != "--summary-only"]
     kind = "Box actions" if args.continuous else "Discrete actions"

@@ -9,23 +9,14 @@ the agreement is measured where the team plays, not on noise. One thread.
 """
 
 import argparse
-import json
-import sys
-from pathlib import Path
 from typing import Any, Dict, List
 
 import numpy as np
 import torch as th
+from _harness import commit, median_ms, write_results
 
-BENCHMARKS = Path(__file__).resolve().parent
-sys.path.insert(0, str(BENCHMARKS.parent))
-sys.path.insert(0, str(BENCHMARKS))
-
-from bench_heat import median_ms  # noqa: E402
-from bench_train import git_commit  # noqa: E402
-
-from sb3_coolman.envs import BattleEnv  # noqa: E402
-from sb3_coolman.envs.dqn_opponent import DQNOpponent  # noqa: E402
+from sb3_coolman.envs import BattleEnv
+from sb3_coolman.envs.dqn_opponent import DQNOpponent
 
 BATCHES = (8, 32, 256, 1024)
 
@@ -61,7 +52,7 @@ def main(argv: List[str] = None) -> Dict[str, Any]:
                               low_ms=median_ms(lambda rows=rows: low.q_values(rows), repeats=40, warmup=8))
     results = dict(
         command="python benchmarks/bench_opponent.py" + (f" --steps {args.steps}" if args.steps != 300 else ""),
-        torch=th.__version__, commit=git_commit(),
+        torch=th.__version__, commit=commit(),
         low_precision=repr(low), n_observations=len(observations),
         greedy_agreement=float(np.mean(q_full.argmax(1) == q_low.argmax(1))),
         max_abs_q_difference=float(np.abs(q_full - q_low).max()), max_abs_q=float(np.abs(q_full).max()),
@@ -86,8 +77,7 @@ def main(argv: List[str] = None) -> Dict[str, Any]:
     text = "\n".join(lines)
     print(text)
     if not args.no_write:
-        (BENCHMARKS / "results" / "bench_opponent.md").write_text(text)
-        (BENCHMARKS / "results" / "bench_opponent.json").write_text(json.dumps(results, indent=2))
+        write_results("bench_opponent", text, results)
     return results
 
 

@@ -36,20 +36,16 @@ bfloat16 ``_no_native_bf16`` (e.g. ``bench_train_no_native_bf16.md``), so that e
 
 import argparse
 import contextlib
-import json
 import os
 import platform
 import statistics
-import subprocess
 import sys
 import time
-from pathlib import Path
 from typing import Any, Callable, Dict, Iterator, List
 
 import torch as th
-from bench_heat import median_ms
+from _harness import commit, load_average, median_ms, write_results
 
-RESULTS_DIR = Path(__file__).resolve().parent / "results"
 N_AGENTS, N_OPPONENTS, MAP_SIZE, N_ENVS = 8, 8, 12, 4
 N_SLOTS = N_ENVS * N_AGENTS
 CONFIGS = ["CoolmanPPO", "PPO separate encoders", "PPO shared encoder", "DGN", "DQN"]
@@ -409,12 +405,6 @@ def markdown(results: Dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
-def git_commit() -> str:
-    """:return: the checkout's short commit hash ("unknown" outside git)."""
-    result = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True, cwd=RESULTS_DIR.parent)
-    return result.stdout.strip() or "unknown"
-
-
 def cpu_flags() -> str:
     from sb3_coolman.common.precision import cpu_has_native_bf16
 
@@ -442,17 +432,17 @@ def main(argv: List[str] = None) -> Dict[str, Any]:
 
     from sb3_coolman.common.precision import cpu_model_name
 
-    load_start = os.getloadavg()
+    load_start = load_average()
     costs = encoder_costs()
     battle = run_battle(args, print)
     mpe = {} if args.no_mpe else run_mpe(args, print)
-    load_end = os.getloadavg()
+    load_end = load_average()
     results = dict(
         command="python benchmarks/bench_train.py" + ("" if not argv else " " + " ".join(argv)),
-        commit=git_commit(),
+        commit=commit(),
         machine=dict(platform=platform.platform(), cpu_count=os.cpu_count(), cpu_model=cpu_model_name(), cpu_flags=cpu_flags(),
                      python=platform.python_version(), torch=th.__version__,
-                     stable_baselines3=stable_baselines3.__version__, load_start=list(load_start), load_end=list(load_end)),
+                     stable_baselines3=stable_baselines3.__version__, load_start=load_start, load_end=load_end),
         settings=dict(rollouts=args.rollouts, repeats=args.repeats, seed=args.seed, opponent=args.opponent,
                       mpe_rollouts=args.mpe_rollouts, mpe_repeats=args.mpe_repeats),
         runs=dict(battle=battle, mpe=mpe),
@@ -461,15 +451,13 @@ def main(argv: List[str] = None) -> Dict[str, Any]:
     report = markdown(results)
     print(report)
     if not args.no_write:
-        RESULTS_DIR.mkdir(parents=True, exist_ok=True)
         # the default opponent's results under the plain name, another opponent's beside them; other kinds of CPU
         # beside those of the CPU with AMX the speed issue was measured on
         from sb3_coolman.common.precision import cpu_bf16_support
 
         stem = "bench_train" if args.opponent == OPPONENT_DEFAULT else f"bench_train_{args.opponent}_opponent"
         stem += {"amx": "", "avx512_bf16": "_avx512_bf16", "none": "_no_native_bf16"}[cpu_bf16_support()]
-        (RESULTS_DIR / f"{stem}.json").write_text(json.dumps(results, indent=2) + "\n")
-        (RESULTS_DIR / f"{stem}.md").write_text(report)
+        write_results(stem, report, results)
     return results
 
 
