@@ -31,7 +31,6 @@ class StopOnSignalCallback(BaseCallback):
         return self.stop.requested is None
 
 
-
 class RunCheckpointCallback(BaseCallback):
     """
     SB3's ``CheckpointCallback`` for a run folder: saves ``rl_model_<agent-steps>_steps.zip`` every ``save_freq`` env
@@ -65,7 +64,6 @@ class RunCheckpointCallback(BaseCallback):
         return True
 
 
-
 class SaveBestCallback(BaseCallback):
     """``callback_on_new_best`` of an ``EvalCallback``: saves ``best_model.zip`` atomically. :param path: the zip."""
 
@@ -76,7 +74,6 @@ class SaveBestCallback(BaseCallback):
     def _on_step(self) -> bool:
         save_model_atomically(self.model, self.path)
         return True
-
 
 
 class AgentStepsInfo(VecEnvWrapper):
@@ -102,7 +99,6 @@ class AgentStepsInfo(VecEnvWrapper):
         for info in infos:
             info["agent_steps"] = self.agent_steps
         return obs, rewards, dones, infos
-
 
 
 def make_run_monitor(venv: Any, folder: Union[str, Path], start_steps: int = 0) -> Any:
@@ -132,7 +128,6 @@ def make_run_monitor(venv: Any, folder: Union[str, Path], start_steps: int = 0) 
     monitor.results_writer = ResultsWriter(str(path), header={"t_start": monitor.t_start, "env_id": "None"},
                                            extra_keys=("agent_steps",), override_existing=not resume)
     return monitor
-
 
 
 class RunEvalCallback(EvalCallback):
@@ -182,7 +177,6 @@ class RunEvalCallback(EvalCallback):
         if temporary.is_file():
             os.replace(temporary, self.npz_path)
         return continue_training
-
 
 
 class TensorBoardPurge(BaseCallback):

@@ -133,7 +133,6 @@ def run_cli(main: Callable[[Optional[list[str]]], Any], argv: Optional[list[str]
     return 0
 
 
-
 def locate_model(
     algo: Optional[str],
     env_id: str,
@@ -177,7 +176,6 @@ def locate_model(
     return path, algo, env_kwargs
 
 
-
 def add_model_arguments(parser: argparse.ArgumentParser) -> None:
     """The RL Zoo-style arguments that pick one model (shared with the other scripts)."""
     parser.add_argument("--algo", default=None, help=f"algorithm, one of {sorted(ALGOS)} (default: read from the zip)")
@@ -189,7 +187,6 @@ def add_model_arguments(parser: argparse.ArgumentParser) -> None:
     group.add_argument("--load-best", action="store_true", help="load best_model.zip of the run")
     group.add_argument("--load-checkpoint", type=int, default=None, help="load the checkpoint after this many agent-steps")
     group.add_argument("--load-last-checkpoint", action="store_true", help="load the run's latest checkpoint")
-
 
 
 def locate_from_args(parser: argparse.ArgumentParser, args: argparse.Namespace) -> tuple[Path, str, dict[str, Any]]:
@@ -208,7 +205,6 @@ def locate_from_args(parser: argparse.ArgumentParser, args: argparse.Namespace) 
 SIGNAL_EXIT_STATUS = {"SIGINT": 130, "SIGTERM": 143}
 
 
-
 class RunInterrupted(Exception):
     """
     A run was stopped by SIGINT or SIGTERM after saving its model; :func:`run_cli` prints the message and exits with
@@ -221,7 +217,6 @@ class RunInterrupted(Exception):
     def __init__(self, message: str, exit_status: int) -> None:
         super().__init__(message)
         self.exit_status = exit_status
-
 
 
 class SignalStop:

@@ -38,7 +38,6 @@ HYPERPARAMS_DIR = Path(__file__).resolve().parent.parent / "hyperparams"
 SCHEDULE_KEYS = ("learning_rate", "clip_range", "clip_range_vf")
 
 
-
 def _eval_namespace() -> dict[str, Any]:
     """Names that may appear in ``policy_kwargs`` strings and in ``key:value`` command-line values."""
     import torch as th
@@ -51,7 +50,6 @@ def _eval_namespace() -> dict[str, Any]:
     return {"__builtins__": {}, "dict": dict, "list": list, "tuple": tuple, "float": float, "int": int,
             "True": True, "False": False, "None": None, "nn": nn, "th": th, "torch": th, "GridCNN": GridCNN,
             "fast_adam_kwargs": fast_adam_kwargs}
-
 
 
 def parse_value(text: str) -> Any:
@@ -70,7 +68,6 @@ def parse_value(text: str) -> Any:
         return text
 
 
-
 def linear_schedule(initial_value: float) -> sb3_utils.LinearSchedule:
     """
     RL Zoo's linear schedule, ``progress_remaining * initial_value`` (from ``initial_value`` down to 0), as SB3's
@@ -84,7 +81,6 @@ def linear_schedule(initial_value: float) -> sb3_utils.LinearSchedule:
 
 
 _SCHEDULE_PATTERN = re.compile(r"^lin_(.+)$")
-
 
 
 def parse_schedule(key: str, value: Any) -> Union[float, sb3_utils.LinearSchedule, Callable[[float], float]]:
@@ -104,7 +100,6 @@ def parse_schedule(key: str, value: Any) -> Union[float, sb3_utils.LinearSchedul
     if isinstance(value, (int, float)):
         return float(value)
     return value
-
 
 
 def parse_policy_kwargs(value: Union[str, dict, None]) -> dict[str, Any]:
@@ -132,7 +127,6 @@ def parse_policy_kwargs(value: Union[str, dict, None]) -> dict[str, Any]:
     return value
 
 
-
 def import_object(path: str, what: str) -> Any:
     """
     :param path: ``"package.module.Name"``, or a name of the policy_kwargs namespace (``"GridCNN"``, ``"nn.ReLU"``).
@@ -149,7 +143,6 @@ def import_object(path: str, what: str) -> Any:
         return getattr(importlib.import_module(module_name), name)
     except (ImportError, AttributeError, ValueError):
         raise ValueError(f"{what}: cannot import {path!r}; write it as 'package.module.Name'.") from None
-
 
 
 def read_hyperparams_file(path: Union[str, Path]) -> dict[str, Any]:
@@ -222,7 +215,6 @@ def yaml_error_summary(error: "yaml.YAMLError") -> str:
     return f"{problem}{where}" + (f" ({context})" if context else "")
 
 
-
 def select_hyperparams(data: dict[str, Any], env_id: str, source: str) -> dict[str, Any]:
     """
     The entry of ``env_id`` in a hyperparameter mapping.
@@ -249,7 +241,6 @@ def select_hyperparams(data: dict[str, Any], env_id: str, source: str) -> dict[s
     raise ValueError(f"{source} has no entry for env id {env_id!r}; its entries are {sorted(data)}.")
 
 
-
 def load_hyperparams(
     algo: str,
     env_id: str,
@@ -274,7 +265,6 @@ def load_hyperparams(
         if not Path(source).is_file():
             raise FileNotFoundError(f"No hyperparameter file for {algo!r}: {source} does not exist.")
     return select_hyperparams(read_hyperparams_file(source), env_id, source), source
-
 
 
 def preprocess_hyperparams(
@@ -328,7 +318,6 @@ def preprocess_hyperparams(
     return algo_kwargs, settings
 
 
-
 def check_constructor_arguments(algo_class: type, algo_kwargs: dict[str, Any]) -> None:
     """
     :param algo_class: the algorithm class.
@@ -347,7 +336,6 @@ def check_constructor_arguments(algo_class: type, algo_kwargs: dict[str, Any]) -
             f"Hyperparameters {unknown + reserved_given} are not arguments of {algo_class.__name__}; "
             f"its arguments are {accepted} (plus n_timesteps, n_envs, policy, env_kwargs)."
         )
-
 
 
 def to_yaml_value(value: Any) -> Any:

@@ -72,7 +72,6 @@ def get_latest_run_id(algo_folder: Union[str, Path], env_id: str) -> int:
     return sb3_utils.get_latest_run_id(str(algo_folder), env_id)
 
 
-
 def new_run_folder(log_folder: Union[str, Path], algo: str, env_id: str) -> Path:
     """
     Create ``<log folder>/<algo>/<env id>_<run>`` with the next free run number (runs start at 1, as in RL Zoo).
@@ -91,7 +90,6 @@ def new_run_folder(log_folder: Union[str, Path], algo: str, env_id: str) -> Path
             return run_folder
         except FileExistsError:  # another run took this number meanwhile
             run_id += 1
-
 
 
 def run_folder(log_folder: Union[str, Path], algo: str, env_id: str, exp_id: int = 0) -> Path:
@@ -114,7 +112,6 @@ def run_folder(log_folder: Union[str, Path], algo: str, env_id: str, exp_id: int
     return folder
 
 
-
 def checkpoint_steps(path: Union[str, Path]) -> Optional[int]:
     """
     :param path: a checkpoint path ``.../rl_model_<steps>_steps.zip``.
@@ -122,7 +119,6 @@ def checkpoint_steps(path: Union[str, Path]) -> Optional[int]:
     """
     match = re.match(r"^rl_model_(\d+)_steps\.zip$", Path(path).name)
     return int(match.group(1)) if match else None
-
 
 
 def find_model_in_run(
@@ -162,7 +158,6 @@ def find_model_in_run(
     if not path.is_file():
         raise FileNotFoundError(f"No model at {path}.")
     return path
-
 
 
 #: The files that hold a run's settings: the hyperparameters used and the command line.
@@ -262,7 +257,6 @@ def read_monitor_csv(path: Union[str, Path]) -> dict[str, list[float]]:
     return columns
 
 
-
 def default_log_folder() -> Path:
     """``$SB3_COOLMAN_LOGS`` when set, else ``./logs``."""
     return Path(os.environ.get("SB3_COOLMAN_LOGS", "logs"))
@@ -272,17 +266,14 @@ def default_log_folder() -> Path:
 DEFAULT_KEEP_CHECKPOINTS = 1
 
 
-
 def checkpoint_path(folder: Union[str, Path], steps: int) -> Path:
     """:param folder: the run folder. :param steps: agent-steps. :return: ``<folder>/rl_model_<steps>_steps.zip``."""
     return Path(folder) / f"rl_model_{int(steps)}_steps.zip"
 
 
-
 def replay_buffer_checkpoint_path(folder: Union[str, Path], steps: int) -> Path:
     """The replay buffer saved with a checkpoint (SB3's ``CheckpointCallback`` naming)."""
     return Path(folder) / f"rl_model_replay_buffer_{int(steps)}_steps.pkl"
-
 
 
 def save_checkpoint(model: BaseAlgorithm, folder: Union[str, Path], save_replay_buffer: bool = False,
@@ -304,14 +295,12 @@ def save_checkpoint(model: BaseAlgorithm, folder: Union[str, Path], save_replay_
     return path
 
 
-
 def list_checkpoints(folder: Union[str, Path]) -> list[tuple[int, Path]]:
     """:param folder: a run folder. :return: ``(agent-steps, path)`` of its checkpoints, oldest first."""
     folder = Path(folder)
     if not folder.is_dir():
         return []
     return sorted((steps, child) for child in folder.iterdir() if (steps := checkpoint_steps(child)) is not None)
-
 
 
 def prune_checkpoints(folder: Union[str, Path], keep: int) -> list[Path]:
@@ -331,7 +320,6 @@ def prune_checkpoints(folder: Union[str, Path], keep: int) -> list[Path]:
                 victim.unlink()
                 deleted.append(victim)
     return deleted
-
 
 
 def truncate_monitor(path: Union[str, Path], steps: int) -> tuple[int, float]:
@@ -382,7 +370,6 @@ def truncate_monitor(path: Union[str, Path], steps: int) -> tuple[int, float]:
     return dropped, last_t
 
 
-
 def is_run_folder(folder: Union[str, Path]) -> bool:
     """
     :param folder: a folder.
@@ -390,7 +377,6 @@ def is_run_folder(folder: Union[str, Path]) -> bool:
     """
     settings = run_settings_folder(folder)
     return all((settings / name).is_file() for name in SETTINGS_FILES)
-
 
 
 def latest_model_in_run(folder: Union[str, Path], env_id: str) -> tuple[Path, int, list[Path]]:
