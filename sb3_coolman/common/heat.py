@@ -275,19 +275,29 @@ def _top_k_unchecked(kernel: th.Tensor, k: int, mask: Optional[th.Tensor]) -> th
     n_agents = kernel.shape[-1]
     eye = th.eye(n_agents, dtype=th.bool, device=kernel.device)
     neighbour = ~eye if mask is None else (mask[..., :, None] & mask[..., None, :] & ~eye)
-    neighbour = neighbour.expand(kernel.shape)
-    n_keep = min(k, n_agents - 1)
-    if n_keep >= n_agents - 1:
-        # every live neighbour is kept: no selection needed
-        keep = neighbour
-    else:
-        scores = kernel.detach().masked_fill(~neighbour, -math.inf)
-        top_indices = scores.topk(n_keep, dim=-1).indices
-        keep = th.zeros_like(neighbour).scatter_(-1, top_indices, True)
-        # a row with fewer than k live neighbours has picked -inf (non-neighbour) entries too: drop them
-        keep = keep & neighbour
+    keep = _largest_neighbours(kernel, neighbour.expand(kernel.shape), k)
     keep = keep | eye if mask is None else keep | (eye & mask[..., :, None])
     return kernel * keep.to(kernel.dtype)
+
+
+def _largest_neighbours(values: th.Tensor, neighbour: th.Tensor, k: int) -> th.Tensor:
+    """
+    Shapes:
+        - values, neighbour: (..., S)
+        - return: (..., S) bool
+
+    :param values: the scores of each row (not differentiated through).
+    :param neighbour: which entries of a row may be kept (the ego itself never is).
+    :param k: how many to keep per row.
+    :return: the mask of the ``k`` largest neighbour entries of each row (all of them when a row has fewer).
+    """
+    n_keep = min(k, values.shape[-1] - 1)
+    if n_keep >= values.shape[-1] - 1:
+        return neighbour
+    scores = values.detach().masked_fill(~neighbour, -math.inf)
+    top_indices = scores.topk(n_keep, dim=-1).indices
+    # a row with fewer than k live neighbours has picked -inf (non-neighbour) entries too: drop them
+    return th.zeros_like(neighbour).scatter_(-1, top_indices, True) & neighbour
 
 
 MAX_SERIES_TIME = 700.0
@@ -560,11 +570,4 @@ def top_k_ego_rows(rows: th.Tensor, k: int, mask: Optional[th.Tensor] = None) ->
         # neighbours count only when the ego is live: (..., S) & (..., 1)
         neighbour = mask & ~is_ego & mask[..., :1]
         ego_live = is_ego & mask[..., :1]
-    n_keep = min(k, n_nodes - 1)
-    if n_keep >= n_nodes - 1:
-        keep = neighbour
-    else:
-        scores = rows.detach().masked_fill(~neighbour, -math.inf)
-        top_indices = scores.topk(n_keep, dim=-1).indices
-        keep = th.zeros_like(neighbour).scatter_(-1, top_indices, True) & neighbour
-    return rows * (keep | ego_live).to(rows.dtype)
+    return rows * (_largest_neighbours(rows, neighbour, k) | ego_live).to(rows.dtype)
