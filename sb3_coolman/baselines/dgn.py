@@ -250,10 +250,7 @@ class DGN(CheckedLoadMixin, BattleCounterMixin, OffPolicyAlgorithm):
         :param requested: the ``n_agents`` argument, if any.
         :return: the group size, from the env's ``n_agents`` attribute or the argument.
         """
-        try:
-            env_n_agents = env.n_agents  # VecEnvWrapper forwards attribute lookups to the wrapped env
-        except AttributeError:
-            env_n_agents = None
+        env_n_agents = getattr(env, "n_agents", None)  # VecEnvWrapper forwards attribute lookups to the wrapped env
         if env_n_agents is not None and requested is not None and int(env_n_agents) != int(requested):
             raise ValueError(f"n_agents={requested} contradicts the env's n_agents={env_n_agents}; leave it out.")
         n_agents = env_n_agents if env_n_agents is not None else requested

@@ -277,11 +277,7 @@ class CoolmanPPO(CheckedLoadMixin, PPO):
                 "make_parallel_vec_env(..., pad_teams=True) (the smaller teams get permanently dead slots), or let one "
                 "team learn: learning_teams=[team] with an opponent_policy for the others."
             )
-        try:
-            n_agents = env.n_agents
-        except AttributeError:
-            return None
-        return n_agents
+        return getattr(env, "n_agents", None)
 
     def _check_env_groups(self, env: Any) -> None:
         """
@@ -344,10 +340,7 @@ class CoolmanPPO(CheckedLoadMixin, PPO):
         self.policy_kwargs = {**self.policy_kwargs, "n_agents": self.n_agents}
         if "position_channels" not in self.policy_kwargs and self.env is not None:
             # CooLMAN: an env that says where its observations keep the agent's position lends it to the critic
-            try:
-                position_channels = self.env.position_channels  # type: ignore[attr-defined]
-            except AttributeError:
-                position_channels = None
+            position_channels = getattr(self.env, "position_channels", None)
             if position_channels is not None:
                 self.policy_kwargs["position_channels"] = tuple(position_channels)
         if self.rollout_buffer_class is None:

@@ -660,18 +660,14 @@ def make_parallel_vec_env(
         env = make_parallel_vec_env(lambda: simple_spread_v4.parallel_env(N=3), n_envs=8, seed=0)
         model = CoolmanPPO("MlpPolicy", env, batch_size=96).learn(200_000)
 
-    :param env_fn: a function that returns a new ``ParallelEnv``; called once per copy.
+    :param env_fn: a function that returns a new ``ParallelEnv`` (as :class:`ParallelVecEnv`'s, like the next ones).
     :param n_envs: env copies.
     :param seed: seed of the first reset (copy ``c`` gets ``seed + c``); ``PPO(seed=...)`` works as well.
-    :param teams: which agents form one critic group: ``None`` (agents sharing the name before the last ``_``), a
-        mapping team -> agents, or a function agent -> team.
-    :param learning_teams: teams that get slots and learn (default: all, self-play with one shared policy).
-    :param opponent_policy: how the other teams act: ``None`` (uniform random), ``fn(observations, agents) -> actions``,
-        or an SB3 model (its ``predict``).
+    :param teams: which agents form one critic group.
+    :param learning_teams: teams that get slots and learn (default: all).
+    :param opponent_policy: how the other teams act (``None``: uniform random).
     :param pad_teams: pad smaller learning teams with permanently dead slots so that all groups have one size.
-    :param position_channels: the (x, y) features of the observation for the critic's large-team path, a function
-        ``fn(env) -> {agent: (x, y)}`` whose values are appended, or ``None`` (stock MAgent in minimap mode: the last
-        two channels; else none).
+    :param position_channels: the (x, y) features of the observation for the critic's large-team path.
     :param end_when_learners_gone: end a copy's episode when no learning agent is left in it.
     :param monitor: wrap in SB3's ``VecMonitor`` (per-slot episode reward and length in ``infos[i]["episode"]``).
     :param monitor_filename: the monitor's CSV file (``None``: none).
