@@ -6,17 +6,9 @@ any object with the small :class:`Opponent` interface:
 
 - ``reset(rng, map_size)`` at the start of every episode, with the environment's opponent random generator (a
   ``numpy.random.Generator`` made from the environment's seed, so a seeded environment gives a seeded opponent),
-- ``act(inputs) -> actions``, every step, with an :class:`OpponentInputs` whose attributes are computed on first
-  access (an opponent that reads no observations does not make the engine compute them):
-
-  - ``inputs.n_units``: number of live opponent units,
-  - ``inputs.observations``: (n_units, 13, 13, 9) float32, the units' own views (channels last, the same layout as
-    the learner's observation),
-  - ``inputs.positions``: (n_units, 2) int, the engine's (x, y) cells of those units, in the same order,
-  - ``inputs.enemy_positions``: (n_learners_alive, 2) int, the engine's (x, y) cells of the learner team (the nearest
-    enemy is often outside the 13 x 13 view),
-
-  and returning (n_units,) integer actions in ``[0, 21)``.
+- ``act(inputs) -> actions``, every step, with an :class:`OpponentInputs` (the live units' views, their cells and the
+  learners' cells, each computed on first access: an opponent that reads no observations does not make the engine
+  compute them), returning (n_units,) integer actions in ``[0, 21)``.
 
 ``make_opponent(spec, observation_space, action_space)`` builds one from a spec:
 
@@ -76,9 +68,10 @@ class OpponentInputs:
     What the opponent team can see at one step; each field is computed on first access, then cached.
 
     Shapes:
-        - observations: (n_units, 13, 13, 9) float32
-        - positions: (n_units, 2) int, (x, y) cells, same order as ``observations``
-        - enemy_positions: (n_enemies, 2) int, (x, y) cells of the live learners
+        - observations: (n_units, 13, 13, 9) float32, the units' own views (the learner's layout, channels last)
+        - positions: (n_units, 2) int, the engine's (x, y) cells, same order as ``observations``
+        - enemy_positions: (n_enemies, 2) int, (x, y) cells of the live learners (the nearest enemy is often outside
+          the 13 x 13 view)
 
     :param n_units: number of live opponent units.
     :param observations: the observations, or a callable returning them.

@@ -58,8 +58,8 @@ from sb3_coolman.envs.parallel_vec_env import ParallelVecEnv
 class BlackDeathWrapper(BaseParallelWrapper):
     """
     Keeps every learner of a :class:`BattleEnv` with ``respawn=False`` in ``agents`` until the episode ends, which
-    SuperSuit's ``pettingzoo_env_to_vec_env_v1`` needs (it refuses envs whose agents die). :func:`make_battle_vec_env`
-    no longer uses it (its vec env does the black death itself); it is kept for users of SuperSuit's chain.
+    SuperSuit's ``pettingzoo_env_to_vec_env_v1`` needs (it refuses envs whose agents die), for users of SuperSuit's
+    chain: :func:`make_battle_vec_env` does the black death in its own vec env.
 
     A dead agent's slot: on the death step, zero observation, the env's reward (with the dead penalty), not done,
     ``alive=False``, ``died=True`` and its last view in ``info["terminal_observation"]``; then zero observation,
@@ -129,8 +129,8 @@ class BattleVecEnv(VecEnvWrapper):
     :param respawn: whether the battles replace dead units (``BattleEnv(respawn=...)``).
     :param death_ends_return: with ``respawn``, end a dying unit's return at its death step (see the module docstring).
     :param batch_opponents: compute all copies' opponent actions in one call per step (:meth:`Opponent.act_batch`:
-        one forward pass of the frozen DQN team for all copies); ``False`` lets each copy ask its own opponent, as
-        before (the same actions up to float rounding at exact ties).
+        one forward pass of the frozen DQN team for all copies); ``False`` lets each copy ask its own opponent (the
+        same actions up to float rounding at exact ties).
     """
 
     def __init__(
