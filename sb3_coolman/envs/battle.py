@@ -35,9 +35,7 @@ Conventions (code downstream relies on them):
   The episode ends when a team is wiped out (terminated) or at ``max_cycles`` (truncated).
 - ``infos[agent]`` has ``"alive"`` (bool) and ``"died"`` (bool: the agent died this step) every step (``reset()``'s
   infos are empty: SuperSuit merges an auto-reset's infos into the last step's, which they would overwrite); at the
-  episode's
-  last step every returned agent's info has ``"battle"``: ``dict(hits, expired, team_reward, winner, length,
-  n_agents, n_opponents, survivors, opponent_survivors)`` (see :meth:`BattleEnv.battle_stats`).
+  episode's last step every returned agent's info has ``"battle"`` (:meth:`BattleEnv.battle_stats`).
 - Winner: with ``respawn=False`` the team with survivors when the other is wiped out; at ``max_cycles`` the team with
   more survivors; equal is a draw. With ``respawn=True`` nobody is ever wiped out and both teams always have all
   their units, so the team that killed more wins (``hits`` vs ``expired``); equal is a draw.

@@ -2,23 +2,21 @@
 Any PettingZoo ``ParallelEnv`` as a parameter-shared Stable-Baselines3 ``VecEnv``: one fixed slot per agent of the
 learning team(s), teams as critic groups, black death, honest time limits and SB3 seeding.
 
-This replaces the SuperSuit tutorial chain (``black_death_v3`` -> ``pettingzoo_env_to_vec_env_v1`` ->
-``concat_vec_envs_v1``), whose traps are listed in the project's design notes: ``black_death_v3`` never ends an
-episode that ends by truncation only (the next step segfaults stock MAgent envs), truncations are merged into
-``dones`` without ``TimeLimit.truncated``, ``PPO(seed=...)`` fails (``ConcatVecEnv`` has no ``seed``), and nothing says
-which slots form a team. Here the vectorisation is our own, over ``n_envs`` copies made by calling the factory.
+It replaces SuperSuit's chain (``black_death_v3`` -> ``pettingzoo_env_to_vec_env_v1`` -> ``concat_vec_envs_v1``): there
+an episode that ends by truncation only never ends (the next step segfaults stock MAgent envs), truncations lose
+``TimeLimit.truncated``, ``PPO(seed=...)`` fails and nothing says which slots form a team.
 
 Layout (``num_envs = n_envs * n_groups * n_agents``)::
 
     slot = (copy * n_groups + group) * n_agents + agent
 
-- a *group* is one learning team of one copy; ``n_agents`` is the group size (equal for all learning teams); agents
-  of a team keep the order of ``possible_agents``. CoolmanPPO's critic reads ``slot // n_agents`` as the group, so
-  its graph never joins two teams. ``vec_env.slot_groups`` (group index of every slot) and ``vec_env.group_sizes``
-  state the layout, so that a model can refuse one it cannot group.
-- Teams: by default, agents sharing a name prefix before the last ``_`` (``red_3`` -> ``red``, ``agent_0`` ->
-  ``agent``), in order of first appearance. ``learning_teams`` picks the teams that get slots (default: all, i.e.
-  self-play with one shared policy); the other teams act through ``opponent_policy`` (default: uniform random).
+- a *group* is one learning team of one copy, ``n_agents`` its size (equal for all learning teams), its agents in the
+  order of ``possible_agents``. CoolmanPPO's critic reads ``slot // n_agents`` as the group, so its graph never joins
+  two teams; ``vec_env.slot_groups`` and ``vec_env.group_sizes`` state the layout, so that a model can refuse one it
+  cannot group.
+- Teams: by default, agents sharing a name prefix before the last ``_`` (``red_3`` -> ``red``), in order of first
+  appearance. ``learning_teams`` picks the teams that get slots (default: all, self-play with one shared policy);
+  the others act through ``opponent_policy`` (default: uniform random).
 - Teams of unequal sizes: ``n_agents`` is ``None`` and CoolmanPPO refuses the env; ``pad_teams=True`` adds permanently
   dead slots (all-zero observation, reward 0) to the smaller teams, which every learner here treats as dead agents.
 
@@ -44,11 +42,10 @@ Per slot and step:
   action 0; Box actions are cut to the agent's shape.
 
 Position channels, for the critic's large-team path (above ``max_dense_agents`` agents per group it picks neighbours
-by position): ``position_channels=(i, j)`` names two observation features (last axis); for stock MAgent envs built
-with ``minimap_mode=True`` they are found by themselves (the last two channels: MAgent's minimap mode appends the
-agent's x and y position as two constant planes). ``position_channels=callable`` (``fn(env) -> {agent: (x, y)}``,
-called on every copy after each reset and step) appends the two coordinates to every observation (two features for
-1-D observations, two constant planes for channels-last images) and names those.
+by position): ``position_channels=(i, j)`` names two observation features (last axis); stock MAgent envs built with
+``minimap_mode=True`` have them as their last two channels, found by themselves. ``position_channels=callable``
+(``fn(env) -> {agent: (x, y)}``, called on every copy after each reset and step) appends the two coordinates to every
+observation (two features, or two constant planes for channels-last images) and names those.
 """
 
 import warnings

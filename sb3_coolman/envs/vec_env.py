@@ -15,23 +15,22 @@ Conventions:
   ``c * n_agents + k``). All slots of a copy end their episode at the same step.
 - ``infos[i]["alive"]`` (bool) every step, ``infos[i]["died"]`` True on the step a learner dies (both modes); the
   infos of ``reset()`` are empty.
-- ``respawn=False``: on the death step the slot returns an all-zero observation, the dead penalty and
-  ``alive=False``, with the agent's last view in ``infos[i]["terminal_observation"]``; afterwards zero observation,
-  reward 0, ``alive=False``; its ``done`` stays False until the copy's episode ends (plain SB3 algorithms thus see a
-  dead slot as a zero-reward, zero-observation continuation; CooLMAN reads ``alive``/the zero observation).
-  SuperSuit's ``black_death_v3`` is not used: it segfaults the engine at the time limit; the black death is
-  :class:`~sb3_coolman.envs.parallel_vec_env.ParallelVecEnv`'s, the one every PettingZoo env gets.
+- ``respawn=False``: :class:`~sb3_coolman.envs.parallel_vec_env.ParallelVecEnv`'s black death (SuperSuit's
+  ``black_death_v3`` segfaults the engine at the time limit): on the death step an all-zero observation, the dead
+  penalty, ``alive=False`` and the last view in ``infos[i]["terminal_observation"]``; then zero observation and reward
+  0 with ``done`` False until the copy's episode ends (plain SB3 algorithms see a zero continuation; CooLMAN reads
+  ``alive``/the zero observation).
 - ``respawn=True`` with ``death_ends_return=False`` (the default, the paper's reading: a unit is "replaced with another
   new agent with the same memory", as in DGN's reference code): a death costs the dead penalty and the slot's return
   goes on through the replacement.
 - ``respawn=True`` with ``death_ends_return=True`` (the death rule, an option): the step a unit dies is terminal for
   that unit's return. The slot reports ``done=True``, ``infos[i]["unit_ended"] = True``, ``TimeLimit.truncated =
   False`` and an all-zero ``terminal_observation`` (the unit is dead), while the returned observation is already its
-  replacement's first view: the replacement starts a new trajectory in the same slot, and the battle goes on. So every
-  learner that reads ``dones`` (SB3 PPO and DQN, CoolmanPPO, DGN) stops the dying unit's return there instead of
-  bootstrapping it from the replacement's view (dying would otherwise cost only the -0.01 dead penalty). The battle's
-  end is told by ``infos[i]["battle"]``, not by ``done`` alone; :class:`BattleVecMonitor` records battles, not units.
-  Trained with this rule every learner turns passive (docs/DEVIATIONS.md), so it is not the default.
+  replacement's first view, which starts a new trajectory in the same slot. So every learner that reads ``dones``
+  stops the dying unit's return there instead of bootstrapping it from the replacement's view (dying would otherwise
+  cost only the -0.01 dead penalty). The battle's end is told by ``infos[i]["battle"]``; :class:`BattleVecMonitor`
+  records battles, not units. Trained with this rule every learner turns passive (docs/DEVIATIONS.md), so it is not
+  the default.
 - At the end of a copy's episode every slot of that copy gets ``infos[i]["battle"]`` (see
   :meth:`BattleEnv.battle_stats`), ``done=True``, ``infos[i]["terminal_observation"]`` (the last observation; the
   returned one is already the next episode's first, as SB3 wants) and ``infos[i]["TimeLimit.truncated"]``: True when
