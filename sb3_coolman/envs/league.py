@@ -16,9 +16,8 @@ learner loses to each (prioritised fictitious self-play, as in AlphaStar's leagu
 - A :class:`League` lives in the training process and is shared by its battle copies through a registry of names
   (:data:`LEAGUES`): the copies are cloudpickled, so they hold the name, not the object.
 - :class:`LeagueOpponent` (``opponent="league"``; ``opponent=LeagueOpponent("NAME")`` for another league) draws a
-  member at every ``reset``; members
-  of one kind are still asked in one batched call per step (the DQN team in one forward pass, every copy playing a
-  snapshot in one actor pass).
+  member at every ``reset``; members of one kind are still asked in one batched call per step (the DQN team in one
+  forward pass, every copy playing a snapshot in one actor pass).
 - :class:`LeagueCallback` adds a snapshot of the learner's actor every ``snapshot_every`` rollouts and records each
   finished battle's winner against the member that played it. Snapshots are written atomically (the weights, then the
   index that names them), the pool is bounded (the oldest snapshot leaves first), and a run that resumes with the
