@@ -9,13 +9,6 @@ from sb3_coolman.baselines.dgn_policies import CnnPolicy, DGNPolicy, DGNQNetwork
 from sb3_coolman.baselines.dqn import BattleDQN
 
 __all__ = [
-    "DGN",
-    "BattleDQN",
-    "CnnPolicy",
-    "DGNPolicy",
-    "DGNQNetwork",
-    "GroupReplayBuffer",
-    "GroupReplayBufferSamples",
-    "MlpPolicy",
-    "RelationLayer",
+    "DGN", "BattleDQN", "CnnPolicy", "DGNPolicy", "DGNQNetwork", "GroupReplayBuffer", "GroupReplayBufferSamples",
+    "MlpPolicy", "RelationLayer",
 ]

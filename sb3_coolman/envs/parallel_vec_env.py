@@ -695,11 +695,6 @@ def make_parallel_vec_env(
 
 
 __all__ = [
-    "ParallelVecEnv",
-    "default_team_of",
-    "group_agents_into_teams",
-    "homogenize_action_spaces",
-    "homogenize_observation_spaces",
-    "magent_position_channels",
-    "make_parallel_vec_env",
+    "ParallelVecEnv", "default_team_of", "group_agents_into_teams", "homogenize_action_spaces",
+    "homogenize_observation_spaces", "magent_position_channels", "make_parallel_vec_env",
 ]

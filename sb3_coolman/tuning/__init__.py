@@ -16,13 +16,7 @@ command line is ``tuning/tune.py`` in the repository; the pieces are here:
   repository's) from which a new machine continues the study.
 """
 
-from sb3_coolman.tuning.objective import (
-    CoolmanObjective,
-    DivergenceError,
-    ObjectiveSettings,
-    train_and_evaluate,
-    trial_entry,
-)
+from sb3_coolman.tuning.objective import CoolmanObjective, DivergenceError, ObjectiveSettings, train_and_evaluate, trial_entry
 from sb3_coolman.tuning.samplers import CORE_PARAMS, OPTIONAL_PARAMS, SEARCH_SPACES, sample_coolman_params
 from sb3_coolman.tuning.storage import make_storage
 from sb3_coolman.tuning.study import (
@@ -35,20 +29,7 @@ from sb3_coolman.tuning.study import (
 )
 
 __all__ = [
-    "CORE_PARAMS",
-    "OPTIONAL_PARAMS",
-    "SEARCH_SPACES",
-    "CoolmanObjective",
-    "DivergenceError",
-    "ObjectiveSettings",
-    "StudyConfig",
-    "create_or_load_study",
-    "default_study_name",
-    "make_storage",
-    "mirror_study",
-    "run_study",
-    "sample_coolman_params",
-    "train_and_evaluate",
-    "trial_entry",
-    "write_summary",
+    "CORE_PARAMS", "OPTIONAL_PARAMS", "SEARCH_SPACES", "CoolmanObjective", "DivergenceError", "ObjectiveSettings",
+    "StudyConfig", "create_or_load_study", "default_study_name", "make_storage", "mirror_study", "run_study",
+    "sample_coolman_params", "train_and_evaluate", "trial_entry", "write_summary",
 ]

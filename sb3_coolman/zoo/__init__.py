@@ -27,22 +27,7 @@ from sb3_coolman.zoo.hyperparams import load_hyperparams, preprocess_hyperparams
 from sb3_coolman.zoo.runs import find_model_in_run, is_run_folder, latest_model_in_run, read_monitor_csv, read_run_config
 
 __all__ = [
-    "ALGOS",
-    "ENV_IDS",
-    "RunCheckpointCallback",
-    "RunEvalCallback",
-    "RunInterrupted",
-    "StoreDict",
-    "find_model_in_run",
-    "get_algo_class",
-    "get_env_kwargs",
-    "is_run_folder",
-    "latest_model_in_run",
-    "load_hyperparams",
-    "load_model",
-    "model_steps",
-    "preprocess_hyperparams",
-    "read_monitor_csv",
-    "read_run_config",
-    "run_cli",
+    "ALGOS", "ENV_IDS", "RunCheckpointCallback", "RunEvalCallback", "RunInterrupted", "StoreDict", "find_model_in_run",
+    "get_algo_class", "get_env_kwargs", "is_run_folder", "latest_model_in_run", "load_hyperparams", "load_model",
+    "model_steps", "preprocess_hyperparams", "read_monitor_csv", "read_run_config", "run_cli",
 ]
