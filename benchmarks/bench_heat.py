@@ -27,7 +27,7 @@ import platform
 import time
 
 import torch as th
-from _harness import RESULTS, commit, median_ms, write_results
+from _harness import RESULTS, commit, load_average, median_ms, write_results
 
 from sb3_coolman.common.critic import HeatDiffusedCritic
 
@@ -68,30 +68,20 @@ def main() -> None:
     args = parser.parse_args()
 
     th.manual_seed(0)
-    load_before = os.getloadavg()
+    load_before = load_average()
     calls = {size: make_calls(*size, args.features_dim, args.n_channels) for size in SIZES}
     rows = []
     for size, (_, forward_backward, path) in calls.items():
         th.set_num_threads(1)
         cpu_ms = median_ms(forward_backward, args.repeats, args.warmup, clock=time.thread_time)
-        rows.append(
-            {
-                "batch_size": size[0],
-                "n_agents": size[1],
-                "path": path,
-                "forward_ms": math.inf,
-                "forward_backward_ms": math.inf,
-                "forward_backward_cpu_ms_1_thread": cpu_ms,
-            }
-        )
+        rows.append({"batch_size": size[0], "n_agents": size[1], "path": path, "forward_ms": math.inf,
+                     "forward_backward_ms": math.inf, "forward_backward_cpu_ms_1_thread": cpu_ms})
     th.set_num_threads(args.threads)
     for _ in range(args.rounds):
-        for row, (forward, forward_backward, _) in zip(rows, calls.values()):
+        for row, (forward, backward, _) in zip(rows, calls.values()):
             row["forward_ms"] = min(row["forward_ms"], median_ms(forward, args.repeats, args.warmup))
-            row["forward_backward_ms"] = min(
-                row["forward_backward_ms"], median_ms(forward_backward, args.repeats, args.warmup)
-            )
-    load_after = os.getloadavg()
+            row["forward_backward_ms"] = min(row["forward_backward_ms"], median_ms(backward, args.repeats, args.warmup))
+    load_after = load_average()
 
     by_size = {(row["batch_size"], row["n_agents"]): row for row in rows}
     time_1000 = by_size[(1, 1000)]["forward_backward_ms"]
@@ -99,32 +89,20 @@ def main() -> None:
     cpu_1000 = by_size[(1, 1000)]["forward_backward_cpu_ms_1_thread"]
     cpu_ratio = cpu_1000 / by_size[(1, 100)]["forward_backward_cpu_ms_1_thread"]
     goals = {
-        f"1x1000 fwd+bwd <= 25 ms ({args.threads} threads, wall)": {
-            "value": round(time_1000, 2),
-            "passed": time_1000 <= GOAL_MS_1000,
-        },
-        f"fwd+bwd ratio 1x1000 / 1x100 <= 12 ({args.threads} threads, wall)": {
-            "value": round(ratio, 2),
-            "passed": ratio <= GOAL_RATIO,
-        },
-        "fwd+bwd ratio 1x1000 / 1x100 <= 12 (1 thread, CPU time)": {
-            "value": round(cpu_ratio, 2),
-            "passed": cpu_ratio <= GOAL_RATIO,
-        },
+        f"1x1000 fwd+bwd <= 25 ms ({args.threads} threads, wall)": {"value": round(time_1000, 2),
+                                                                     "passed": time_1000 <= GOAL_MS_1000},
+        f"fwd+bwd ratio 1x1000 / 1x100 <= 12 ({args.threads} threads, wall)": {"value": round(ratio, 2),
+                                                                               "passed": ratio <= GOAL_RATIO},
+        "fwd+bwd ratio 1x1000 / 1x100 <= 12 (1 thread, CPU time)": {"value": round(cpu_ratio, 2),
+                                                                    "passed": cpu_ratio <= GOAL_RATIO},
     }
     environment = {
-        "commit": commit("sb3_coolman/common", "benchmarks/bench_heat.py"),
-        "torch": th.__version__,
-        "threads": args.threads,
-        "cpu_count": os.cpu_count(),
-        "machine": platform.machine(),
+        "commit": commit("sb3_coolman/common", "benchmarks/bench_heat.py"), "torch": th.__version__,
+        "threads": args.threads, "cpu_count": os.cpu_count(), "machine": platform.machine(),
         "python": platform.python_version(),
         "load_average_1min_before_after": [round(load_before[0], 2), round(load_after[0], 2)],
-        "features_dim": args.features_dim,
-        "n_channels": args.n_channels,
-        "repeats": args.repeats,
-        "rounds": args.rounds,
-        "warmup": args.warmup,
+        "features_dim": args.features_dim, "n_channels": args.n_channels, "repeats": args.repeats,
+        "rounds": args.rounds, "warmup": args.warmup,
     }
 
     lines = [
@@ -143,14 +121,10 @@ def main() -> None:
         "fwd+bwd CPU time (ms, 1 thread) |",
         "| --- | --- | --- | --- | --- |",
     ]
-    for row in rows:
-        lines.append(
-            f"| {row['batch_size']} x {row['n_agents']} | {row['path']} | {row['forward_ms']:.2f} | "
-            f"{row['forward_backward_ms']:.2f} | {row['forward_backward_cpu_ms_1_thread']:.2f} |"
-        )
+    lines += [f"| {row['batch_size']} x {row['n_agents']} | {row['path']} | {row['forward_ms']:.2f} | "
+              f"{row['forward_backward_ms']:.2f} | {row['forward_backward_cpu_ms_1_thread']:.2f} |" for row in rows]
     lines += ["", "Scaling goals:", ""]
-    for name, goal in goals.items():
-        lines.append(f"- {name}: {goal['value']} -> {'PASS' if goal['passed'] else 'FAIL'}")
+    lines += [f"- {name}: {goal['value']} -> {'PASS' if goal['passed'] else 'FAIL'}" for name, goal in goals.items()]
     report = "\n".join(lines) + "\n"
     print(report)
     if not args.no_write:
