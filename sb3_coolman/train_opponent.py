@@ -271,7 +271,9 @@ def main(argv: Optional[list[str]] = None) -> Path:
                   dqn={k: v for k, v in dqn_kwargs(args).items() if k != "policy_kwargs"},
                   policy_kwargs="dict(features_extractor_class=GridCNN, net_arch=[])", commit=git_commit())
     config_path = log_dir / "config.json"
-    checkpoints = list_checkpoints(log_dir)
+    # a run folder with no rl_model_<steps>_steps.zip may hold checkpoints named dqn_<steps>_steps.zip: resumed as well
+    checkpoints = list_checkpoints(log_dir) or sorted(
+        (int(path.name.split("_")[1]), path) for path in log_dir.glob("dqn_*_steps.zip") if path.name.split("_")[1].isdigit())
     if args.export_only:
         if not checkpoints:
             raise ValueError(f"No checkpoint in {log_dir} to export; train first (without --export-only).")
