@@ -77,34 +77,20 @@ class DGN(CheckedLoadMixin, BattleCounterMixin, OffPolicyAlgorithm):
     with the same adjacency C at t and t + 1 (the reference's), ``G^kappa`` the attention of the last relation
     layer, and the target network soft-updated after every gradient step.
 
-    Differences from the reference code, each kept small and deliberate:
+    Against the reference code (why, and what it costs: docs/DEVIATIONS.md, "DGN against its reference code"):
 
-    - Encoder: the ``CnnPolicy`` uses the project's ``GridCNN`` (the CooLMAN paper's Table 3 encoder, shared with
-      every baseline) on the (13, 13, 9) observation; the reference's battle encoder (an MLP 512 -> 128 on an 11 x 11
-      crop of two channels plus the position) is the ``MlpPolicy`` (on the whole flattened observation).
-    - Replay ratio, as the reference: every third step of each battle copy is stored (``store_freq=3``) and every
-      third step one 128-batch gradient step is taken per joint transition stored since the last one
-      (``train_freq=3``, ``gradient_steps=-1``): one update per stored joint transition, whatever ``n_envs`` is.
-    - Exploration, as the reference: epsilon starts at 0.6 and is multiplied by 0.996 at the end of every battle
-      (``exploration_decay``, counted over all env copies), floored at 0.01, applied to each agent independently,
-      from the first step on (epsilon-greedy also before ``learning_starts``; the reference plays 200 episodes
-      epsilon-greedily before it trains). ``exploration_decay=None`` gives SB3's linear schedule over
-      ``exploration_fraction`` of the budget instead.
-    - The relation regularisation's target: by default the target network's attention at t + 1
-      (``relation_target="target"``, as the PyTorch re-implementation pytorch_DGN does; it reuses the target pass of
-      the TD target, so it costs no extra encoder pass); the authors' code (PKU-RL ``routers_regularization.py``)
-      takes it from the online network's prediction made before the update (a constant), ``relation_target="online"``
-      (one more forward pass per update). The KL's direction is the reference's (Keras ``kullback_leibler_divergence``
-      with the attention at t + 1 as ``y_true``). Its weight is a choice of ours: one loss with weight
-      ``regularization_coef`` (default 0.03) in one Adam, which does not reproduce the reference's second Adam
-      optimizer at 3e-6 for the KL term (Adam normalises each gradient's scale, so a coefficient is not a learning
-      rate). The reference's battle script does not use the regulariser at all (``regularization_coef=0``).
-    - The KL is taken on the agent's own attention row (the reference's KL also covers the rows of its other
-      subgraph members, which do not reach its Q-values), masked to agents alive at t and t + 1.
-    - Dead agents (evaluation or training without respawn: all-zero observation) are never neighbours, are left out
-      of the loss, and a transition into a dead slot is terminal; missing neighbours are masked out of the attention
-      (the reference, whose agents always respawn, fills every neighbourhood). Time-limit truncations bootstrap.
-    - The gradient norm is clipped at ``max_grad_norm`` (SB3's DQN default 10; the reference does not clip).
+    - the ``CnnPolicy`` encodes with the project's ``GridCNN`` (Table 3's encoder, shared with every baseline); the
+      reference's battle encoder (an MLP 512 -> 128) is the ``MlpPolicy``, on the whole flattened observation;
+    - the replay ratio and the exploration are the reference's (``store_freq=3``, ``train_freq=3``,
+      ``gradient_steps=-1``: one update per stored joint transition whatever ``n_envs`` is; epsilon 0.6, times 0.996
+      at the end of every battle over all copies, floored at 0.01, per agent, from the first step on);
+    - the relation regularisation takes the target network's attention at t + 1 (``relation_target="target"``, as
+      pytorch_DGN; ``"online"``: the authors' choice, one more forward pass), in the reference's KL direction, on the
+      agent's own attention row, masked to agents alive at t and t + 1, weighted by ``regularization_coef`` in one
+      Adam (the reference's battle script does not use it: ``regularization_coef=0``);
+    - dead agents (all-zero observation) are never neighbours and are left out of the loss, a transition into a dead
+      slot is terminal, missing neighbours are masked out of the attention, time-limit truncations bootstrap, and
+      the gradient norm is clipped at ``max_grad_norm`` (the reference does not clip).
 
     :param policy: the policy (``"CnnPolicy"``, ``"MlpPolicy"`` or a :class:`DGNPolicy` subclass).
     :param env: a vec env of groups with an ``n_agents`` attribute (or pass ``n_agents``).

@@ -147,11 +147,10 @@ class HeatDiffusedCritic(nn.Module):
     then :math:`h_i = \sigma(W_p [g_i^1 \oplus \dots \oplus g_i^M] + b)` (eqs. 15-16) and the linear value
     :math:`V_i = G(e_i, h_i)` (eq. 18).
 
-    ``t`` is a diffusion time, not the environment's step index (with the step index the kernel collapses onto the
-    Laplacian's null space within a few dozen steps). The attention temperature defaults to :math:`\sqrt{d}`
-    (scaled dot-product attention, as in DGN) where the paper writes :math:`d`: dividing by the full dimension
-    shrinks the logits by another :math:`\sqrt{d}`, so the attention starts almost uniform and learns slowly. Pass
-    ``attention_temperature=attention_dim`` for the paper's literal form.
+    ``t`` is a diffusion time, not the environment's step index, and the attention logits are divided by
+    :math:`\sqrt{d}` of the W_e, W_c projections (scaled dot-product attention, as in DGN) where the paper divides
+    by the hidden state's dimension (``attention_temperature=128.0``, the ``battle-8v8-paper`` preset's): why, in
+    docs/DEVIATIONS.md.
 
     Candidate neighbours: with at most ``max_dense_agents`` agents, all live teammates (dense path, one N x N
     kernel per channel and group, by the series of :func:`~sb3_coolman.common.heat.heat_kernel` with
