@@ -142,14 +142,12 @@ def find_model_in_run(
     if load_best:
         path = folder / "best_model.zip"
     elif load_checkpoint is not None:
-        path = folder / f"rl_model_{load_checkpoint}_steps.zip"
+        path = checkpoint_path(folder, load_checkpoint)
         if not path.is_file():
-            available = sorted(steps for child in folder.iterdir() if (steps := checkpoint_steps(child)) is not None)
+            available = [steps for steps, _ in list_checkpoints(folder)]
             raise FileNotFoundError(f"No checkpoint after {load_checkpoint} steps in {folder}; available: {available}.")
     elif load_last_checkpoint:
-        checkpoints = sorted(
-            (steps, child) for child in folder.iterdir() if (steps := checkpoint_steps(child)) is not None
-        )
+        checkpoints = list_checkpoints(folder)
         if not checkpoints:
             raise FileNotFoundError(f"No checkpoint in {folder}; train with --save-freq.")
         path = checkpoints[-1][1]
