@@ -21,38 +21,19 @@ Usage::
 """
 
 import argparse
-import json
 import math
 import os
 import platform
-import statistics
-import subprocess
 import time
-from pathlib import Path
-from typing import Callable
 
 import torch as th
+from _harness import RESULTS, commit, load_average, median_ms, write_results
 
 from sb3_coolman.common.critic import HeatDiffusedCritic
 
 SIZES = ((64, 8), (64, 32), (64, 100), (1, 100), (1, 1000))
 GOAL_MS_1000 = 25.0
 GOAL_RATIO = 12.0
-RESULTS = Path(__file__).resolve().parent / "results"
-
-
-def median_ms(
-    function: Callable[[], None], repeats: int, warmup: int, clock: Callable[[], float] = time.perf_counter
-) -> float:
-    """Median time of ``function`` in milliseconds on ``clock``, after ``warmup`` untimed calls."""
-    for _ in range(warmup):
-        function()
-    times = []
-    for _ in range(repeats):
-        start = clock()
-        function()
-        times.append(clock() - start)
-    return statistics.median(times) * 1e3
 
 
 def make_calls(batch_size: int, n_agents: int, features_dim: int, n_channels: int) -> tuple:
@@ -75,23 +56,6 @@ def make_calls(batch_size: int, n_agents: int, features_dim: int, n_channels: in
     return forward, forward_backward, "dense" if n_agents <= critic.max_dense_agents else "scalable"
 
 
-def git_commit() -> str:
-    """The short commit of the working tree (with "+changes" if it has any), or "unknown"."""
-    try:
-        root = Path(__file__).resolve().parent
-        commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=root, capture_output=True, text=True, check=True)
-        dirty = subprocess.run(
-            ["git", "status", "--porcelain", "--", "sb3_coolman/common", "benchmarks/bench_heat.py"],
-            cwd=root.parent,
-            capture_output=True,
-            text=True,
-            check=True,
-        )
-        return commit.stdout.strip() + ("+changes" if dirty.stdout.strip() else "")
-    except (OSError, subprocess.CalledProcessError):
-        return "unknown"
-
-
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--threads", type=int, default=2, help="torch.set_num_threads (default 2)")
@@ -104,30 +68,20 @@ def main() -> None:
     args = parser.parse_args()
 
     th.manual_seed(0)
-    load_before = os.getloadavg()
+    load_before = load_average()
     calls = {size: make_calls(*size, args.features_dim, args.n_channels) for size in SIZES}
     rows = []
     for size, (_, forward_backward, path) in calls.items():
         th.set_num_threads(1)
         cpu_ms = median_ms(forward_backward, args.repeats, args.warmup, clock=time.thread_time)
-        rows.append(
-            {
-                "batch_size": size[0],
-                "n_agents": size[1],
-                "path": path,
-                "forward_ms": math.inf,
-                "forward_backward_ms": math.inf,
-                "forward_backward_cpu_ms_1_thread": cpu_ms,
-            }
-        )
+        rows.append({"batch_size": size[0], "n_agents": size[1], "path": path, "forward_ms": math.inf,
+                     "forward_backward_ms": math.inf, "forward_backward_cpu_ms_1_thread": cpu_ms})
     th.set_num_threads(args.threads)
     for _ in range(args.rounds):
-        for row, (forward, forward_backward, _) in zip(rows, calls.values()):
+        for row, (forward, backward, _) in zip(rows, calls.values()):
             row["forward_ms"] = min(row["forward_ms"], median_ms(forward, args.repeats, args.warmup))
-            row["forward_backward_ms"] = min(
-                row["forward_backward_ms"], median_ms(forward_backward, args.repeats, args.warmup)
-            )
-    load_after = os.getloadavg()
+            row["forward_backward_ms"] = min(row["forward_backward_ms"], median_ms(backward, args.repeats, args.warmup))
+    load_after = load_average()
 
     by_size = {(row["batch_size"], row["n_agents"]): row for row in rows}
     time_1000 = by_size[(1, 1000)]["forward_backward_ms"]
@@ -135,32 +89,20 @@ def main() -> None:
     cpu_1000 = by_size[(1, 1000)]["forward_backward_cpu_ms_1_thread"]
     cpu_ratio = cpu_1000 / by_size[(1, 100)]["forward_backward_cpu_ms_1_thread"]
     goals = {
-        f"1x1000 fwd+bwd <= 25 ms ({args.threads} threads, wall)": {
-            "value": round(time_1000, 2),
-            "passed": time_1000 <= GOAL_MS_1000,
-        },
-        f"fwd+bwd ratio 1x1000 / 1x100 <= 12 ({args.threads} threads, wall)": {
-            "value": round(ratio, 2),
-            "passed": ratio <= GOAL_RATIO,
-        },
-        "fwd+bwd ratio 1x1000 / 1x100 <= 12 (1 thread, CPU time)": {
-            "value": round(cpu_ratio, 2),
-            "passed": cpu_ratio <= GOAL_RATIO,
-        },
+        f"1x1000 fwd+bwd <= 25 ms ({args.threads} threads, wall)": {"value": round(time_1000, 2),
+                                                                     "passed": time_1000 <= GOAL_MS_1000},
+        f"fwd+bwd ratio 1x1000 / 1x100 <= 12 ({args.threads} threads, wall)": {"value": round(ratio, 2),
+                                                                               "passed": ratio <= GOAL_RATIO},
+        "fwd+bwd ratio 1x1000 / 1x100 <= 12 (1 thread, CPU time)": {"value": round(cpu_ratio, 2),
+                                                                    "passed": cpu_ratio <= GOAL_RATIO},
     }
     environment = {
-        "commit": git_commit(),
-        "torch": th.__version__,
-        "threads": args.threads,
-        "cpu_count": os.cpu_count(),
-        "machine": platform.machine(),
+        "commit": commit("sb3_coolman/common", "benchmarks/bench_heat.py"), "torch": th.__version__,
+        "threads": args.threads, "cpu_count": os.cpu_count(), "machine": platform.machine(),
         "python": platform.python_version(),
         "load_average_1min_before_after": [round(load_before[0], 2), round(load_after[0], 2)],
-        "features_dim": args.features_dim,
-        "n_channels": args.n_channels,
-        "repeats": args.repeats,
-        "rounds": args.rounds,
-        "warmup": args.warmup,
+        "features_dim": args.features_dim, "n_channels": args.n_channels, "repeats": args.repeats,
+        "rounds": args.rounds, "warmup": args.warmup,
     }
 
     lines = [
@@ -179,21 +121,14 @@ def main() -> None:
         "fwd+bwd CPU time (ms, 1 thread) |",
         "| --- | --- | --- | --- | --- |",
     ]
-    for row in rows:
-        lines.append(
-            f"| {row['batch_size']} x {row['n_agents']} | {row['path']} | {row['forward_ms']:.2f} | "
-            f"{row['forward_backward_ms']:.2f} | {row['forward_backward_cpu_ms_1_thread']:.2f} |"
-        )
+    lines += [f"| {row['batch_size']} x {row['n_agents']} | {row['path']} | {row['forward_ms']:.2f} | "
+              f"{row['forward_backward_ms']:.2f} | {row['forward_backward_cpu_ms_1_thread']:.2f} |" for row in rows]
     lines += ["", "Scaling goals:", ""]
-    for name, goal in goals.items():
-        lines.append(f"- {name}: {goal['value']} -> {'PASS' if goal['passed'] else 'FAIL'}")
+    lines += [f"- {name}: {goal['value']} -> {'PASS' if goal['passed'] else 'FAIL'}" for name, goal in goals.items()]
     report = "\n".join(lines) + "\n"
     print(report)
     if not args.no_write:
-        RESULTS.mkdir(parents=True, exist_ok=True)
-        (RESULTS / "bench_heat.md").write_text(report)
-        payload = {"environment": environment, "results": rows, "goals": goals}
-        (RESULTS / "bench_heat.json").write_text(json.dumps(payload, indent=2) + "\n")
+        write_results("bench_heat", report, {"environment": environment, "results": rows, "goals": goals})
         print(f"written to {RESULTS / 'bench_heat.md'} and {RESULTS / 'bench_heat.json'}")
 
 

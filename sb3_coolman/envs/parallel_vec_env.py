@@ -2,23 +2,21 @@
 Any PettingZoo ``ParallelEnv`` as a parameter-shared Stable-Baselines3 ``VecEnv``: one fixed slot per agent of the
 learning team(s), teams as critic groups, black death, honest time limits and SB3 seeding.
 
-This replaces the SuperSuit tutorial chain (``black_death_v3`` -> ``pettingzoo_env_to_vec_env_v1`` ->
-``concat_vec_envs_v1``), whose traps are listed in the project's design notes: ``black_death_v3`` never ends an
-episode that ends by truncation only (the next step segfaults stock MAgent envs), truncations are merged into
-``dones`` without ``TimeLimit.truncated``, ``PPO(seed=...)`` fails (``ConcatVecEnv`` has no ``seed``), and nothing says
-which slots form a team. Here the vectorisation is our own, over ``n_envs`` copies made by calling the factory.
+It replaces SuperSuit's chain (``black_death_v3`` -> ``pettingzoo_env_to_vec_env_v1`` -> ``concat_vec_envs_v1``): there
+an episode that ends by truncation only never ends (the next step segfaults stock MAgent envs), truncations lose
+``TimeLimit.truncated``, ``PPO(seed=...)`` fails and nothing says which slots form a team.
 
 Layout (``num_envs = n_envs * n_groups * n_agents``)::
 
     slot = (copy * n_groups + group) * n_agents + agent
 
-- a *group* is one learning team of one copy; ``n_agents`` is the group size (equal for all learning teams); agents
-  of a team keep the order of ``possible_agents``. CoolmanPPO's critic reads ``slot // n_agents`` as the group, so
-  its graph never joins two teams. ``vec_env.slot_groups`` (group index of every slot) and ``vec_env.group_sizes``
-  state the layout, so that a model can refuse one it cannot group.
-- Teams: by default, agents sharing a name prefix before the last ``_`` (``red_3`` -> ``red``, ``agent_0`` ->
-  ``agent``), in order of first appearance. ``learning_teams`` picks the teams that get slots (default: all, i.e.
-  self-play with one shared policy); the other teams act through ``opponent_policy`` (default: uniform random).
+- a *group* is one learning team of one copy, ``n_agents`` its size (equal for all learning teams), its agents in the
+  order of ``possible_agents``. CoolmanPPO's critic reads ``slot // n_agents`` as the group, so its graph never joins
+  two teams; ``vec_env.slot_groups`` and ``vec_env.group_sizes`` state the layout, so that a model can refuse one it
+  cannot group.
+- Teams: by default, agents sharing a name prefix before the last ``_`` (``red_3`` -> ``red``), in order of first
+  appearance. ``learning_teams`` picks the teams that get slots (default: all, self-play with one shared policy);
+  the others act through ``opponent_policy`` (default: uniform random).
 - Teams of unequal sizes: ``n_agents`` is ``None`` and CoolmanPPO refuses the env; ``pad_teams=True`` adds permanently
   dead slots (all-zero observation, reward 0) to the smaller teams, which every learner here treats as dead agents.
 
@@ -44,11 +42,10 @@ Per slot and step:
   action 0; Box actions are cut to the agent's shape.
 
 Position channels, for the critic's large-team path (above ``max_dense_agents`` agents per group it picks neighbours
-by position): ``position_channels=(i, j)`` names two observation features (last axis); for stock MAgent envs built
-with ``minimap_mode=True`` they are found by themselves (the last two channels: MAgent's minimap mode appends the
-agent's x and y position as two constant planes). ``position_channels=callable`` (``fn(env) -> {agent: (x, y)}``,
-called on every copy after each reset and step) appends the two coordinates to every observation (two features for
-1-D observations, two constant planes for channels-last images) and names those.
+by position): ``position_channels=(i, j)`` names two observation features (last axis); stock MAgent envs built with
+``minimap_mode=True`` have them as their last two channels, found by themselves. ``position_channels=callable``
+(``fn(env) -> {agent: (x, y)}``, called on every copy after each reset and step) appends the two coordinates to every
+observation (two features, or two constant planes for channels-last images) and names those.
 """
 
 import warnings
@@ -660,18 +657,14 @@ def make_parallel_vec_env(
         env = make_parallel_vec_env(lambda: simple_spread_v4.parallel_env(N=3), n_envs=8, seed=0)
         model = CoolmanPPO("MlpPolicy", env, batch_size=96).learn(200_000)
 
-    :param env_fn: a function that returns a new ``ParallelEnv``; called once per copy.
+    :param env_fn: a function that returns a new ``ParallelEnv`` (as :class:`ParallelVecEnv`'s, like the next ones).
     :param n_envs: env copies.
     :param seed: seed of the first reset (copy ``c`` gets ``seed + c``); ``PPO(seed=...)`` works as well.
-    :param teams: which agents form one critic group: ``None`` (agents sharing the name before the last ``_``), a
-        mapping team -> agents, or a function agent -> team.
-    :param learning_teams: teams that get slots and learn (default: all, self-play with one shared policy).
-    :param opponent_policy: how the other teams act: ``None`` (uniform random), ``fn(observations, agents) -> actions``,
-        or an SB3 model (its ``predict``).
+    :param teams: which agents form one critic group.
+    :param learning_teams: teams that get slots and learn (default: all).
+    :param opponent_policy: how the other teams act (``None``: uniform random).
     :param pad_teams: pad smaller learning teams with permanently dead slots so that all groups have one size.
-    :param position_channels: the (x, y) features of the observation for the critic's large-team path, a function
-        ``fn(env) -> {agent: (x, y)}`` whose values are appended, or ``None`` (stock MAgent in minimap mode: the last
-        two channels; else none).
+    :param position_channels: the (x, y) features of the observation for the critic's large-team path.
     :param end_when_learners_gone: end a copy's episode when no learning agent is left in it.
     :param monitor: wrap in SB3's ``VecMonitor`` (per-slot episode reward and length in ``infos[i]["episode"]``).
     :param monitor_filename: the monitor's CSV file (``None``: none).
@@ -702,11 +695,6 @@ def make_parallel_vec_env(
 
 
 __all__ = [
-    "ParallelVecEnv",
-    "default_team_of",
-    "group_agents_into_teams",
-    "homogenize_action_spaces",
-    "homogenize_observation_spaces",
-    "magent_position_channels",
-    "make_parallel_vec_env",
+    "ParallelVecEnv", "default_team_of", "group_agents_into_teams", "homogenize_action_spaces",
+    "homogenize_observation_spaces", "magent_position_channels", "make_parallel_vec_env",
 ]
