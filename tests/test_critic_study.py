@@ -31,7 +31,7 @@ def write_run(results: Path, run_id: str, final: float, start: float = -30.0) ->
     """A finished run's results: run.json and 10 evaluations rising linearly from ``start`` to ``final``."""
     folder = results / run_id
     folder.mkdir(parents=True)
-    (folder / "run.json").write_text(json.dumps({"run_id": run_id}))
+    (folder / "run.json").write_text(json.dumps({"run_id": run_id, "agent_steps": 1024, "train_wall_seconds": 2.0}))
     steps = np.arange(100, 1001, 100)
     values = np.linspace(start, final, steps.size)
     # (n_evaluations, n_episodes * n_agents): 2 episodes x 3 agents around each evaluation's mean
@@ -90,6 +90,7 @@ def test_study_normalises_aggregates_and_compares_with_heat(study):
     for name in ("aggregates.png", "improvement.png", "performance_profile.png", "sample_efficiency.png"):
         assert (out / name).stat().st_size > 1000
     summary = (out / "summary.md").read_text()
+    assert "| heat | 512 | 512 |" in summary  # the training speed table: 1024 agent-steps in 2 s
     assert "P(heat > it)" in summary and "(3 seeds:" in summary and "seeds 0, 1, 2" in summary
     scores = list(csv.DictReader(open(out / "scores.csv")))
     assert len(scores) == 15 * 10 and {"task", "critic", "seed", "agent_steps", "value"} <= set(scores[0])

@@ -20,14 +20,15 @@ What it computes, per task (a campaign file, whose runs share one env id and one
   each normalised score) and sample-efficiency curves (IQM of the normalised evaluations against the fraction of
   the budget).
 
-Written into ``--out``: ``scores.csv`` (task, critic, label, seed, agent_steps, return: every evaluation of every
-finished run), ``final.csv`` (one row per run: score and normalised score), ``random.csv``, ``aggregates.csv``,
-``improvement.csv``, ``summary.md`` and the figures ``aggregates.png``, ``improvement.png``,
+Written into ``--out``: ``scores.csv`` (task, critic, label, seed, agent_steps, value: every evaluation of every
+finished run), ``final.csv`` (one row per run: score, normalised score and training agent-steps/s), ``random.csv``,
+``aggregates.csv``, ``improvement.csv``, ``summary.md`` and the figures ``aggregates.png``, ``improvement.png``,
 ``performance_profile.png`` and ``sample_efficiency.png``. It needs the ``study`` extra
 (``pip install 'sb3_coolman[study]'``: rliable).
 """
 
 import argparse
+import json
 import sys
 import warnings
 from collections.abc import Sequence
@@ -92,10 +93,14 @@ def read_campaign(campaign: Campaign, results_dir: Path) -> tuple[list[dict[str,
             continue
         # the last evaluation may fall a little short of the budget (evaluations count whole vec-env steps)
         budget = int(spec.n_timesteps or steps[-1])
+        record = json.loads((folder / "run.json").read_text())
+        wall = record.get("train_wall_seconds")
+        # training agent-steps per second, evaluations included (None for a record without its wall time)
+        speed = float(record["agent_steps"]) / float(wall) if wall and record.get("agent_steps") else None
         common = dict(task=task, critic=spec.entry, label=spec.label, seed=spec.seed)
         evaluations += [dict(common, agent_steps=int(step), value=float(value)) for step, value in zip(steps, returns)]
         scored = steps >= (1.0 - SCORED_FRACTION) * budget
-        runs.append(dict(common, n_timesteps=budget, score=float(returns[scored].mean()),
+        runs.append(dict(common, n_timesteps=budget, score=float(returns[scored].mean()), agent_steps_per_second=speed,
                          curve=np.interp(CURVE_POINTS * budget, steps, returns)))
     return evaluations, runs
 
@@ -297,6 +302,17 @@ def summary_lines(runs: list[dict[str, Any]], random: dict[str, float], tasks: S
             cells.append(f"{np.mean(scores):.2f}{interval} ({listed})")
         lines.append(f"| {labels[critic]} | " + " | ".join(cells) + " |")
     lines.append("| random policy | " + " | ".join(f"{random[task]:.2f}" for task in tasks) + " |")
+    lines += ["", "Training speed: agent-steps per second of each run's training (its evaluations included), the median "
+              "over seeds; read them as ratios within a task, since the runs shared their machine with other work "
+              "(each run's run.json says which machine).", "",
+              "| critic | " + " | ".join(tasks) + " |", "| --- |" + " --- |" * len(tasks)]
+    for critic in critics:
+        cells = []
+        for task in tasks:
+            speeds = [run["agent_steps_per_second"] for run in runs if run["task"] == task and run["critic"] == critic
+                      and run["agent_steps_per_second"] is not None]
+            cells.append(f"{np.median(speeds):.0f}" if speeds else "")
+        lines.append(f"| {labels[critic]} | " + " | ".join(cells) + " |")
     if stats is None:
         return lines
     lines += ["", f"Normalised scores (random = 0, the task's best run = 1) over {len(tasks)} task(s) x {len(seeds)} "
