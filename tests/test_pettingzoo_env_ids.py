@@ -28,6 +28,10 @@ def test_env_ids_build_the_layouts_they_promise():
     # self-play: both teams learn with one policy, one critic group per team
     assert battle.num_envs == 12 and battle.n_agents == 6 and battle.n_groups == 2 and battle.position_channels == (7, 8)
     assert zoo.get_env_kwargs("battle-v4-selfplay")["minimap_mode"] is True
+    assert make_parallel_env_id("simple-spread-n6", n_envs=1, seed=0).n_agents == 6
+    # the predators learn (one group of 8), the 16 prey move at random and get no slots
+    pursuit = make_parallel_env_id("adversarial-pursuit-n8", n_envs=1, seed=0)
+    assert pursuit.num_envs == 8 and pursuit.n_agents == 8 and pursuit.n_groups == 1 and pursuit.position_channels == (7, 8)
     assert set(PARALLEL_ENV_IDS) <= set(train_env_ids()) and set(zoo.ENV_IDS) <= set(train_env_ids())
     with pytest.raises(ValueError, match="Unknown env id"):
         zoo.get_env_kwargs("simple-tag")
