@@ -65,8 +65,15 @@ def study(tmp_path):
 def test_study_normalises_aggregates_and_compares_with_heat(study):
     pytest.importorskip("mpe2")
     files, root, out = study
+    reference = out.parent / "benchmarl.csv"
+    with open(reference, "w", newline="") as file:
+        writer = csv.DictWriter(file, ["task", "algorithm", "seed", "agent_steps", "eval_mean_agent_return"])
+        writer.writeheader()
+        for seed, steps, value in ((0, 500, -30.0), (0, 950, -21.0), (0, 1000, -23.0), (1, 1000, -22.0), (1, 300, -9.0)):
+            writer.writerow(dict(task="simple_spread_n3", algorithm="ippo", seed=seed, agent_steps=steps,
+                                 eval_mean_agent_return=value))
     status = critic_study.main([*files, "--results-root", str(root), "--out", str(out), "--reps", "200",
-                                "--random-episodes", "2"])
+                                "--random-episodes", "2", "--reference", str(reference)])
     assert status == 0
     random = {row["task"]: float(row["mean_return"]) for row in csv.DictReader(open(out / "random.csv"))}
     assert set(random) == {"simple-spread-n3", "simple-spread-n6"} and random["simple-spread-n6"] == -40.0
@@ -91,6 +98,9 @@ def test_study_normalises_aggregates_and_compares_with_heat(study):
         assert (out / name).stat().st_size > 1000
     summary = (out / "summary.md").read_text()
     assert "| heat | 512 | 512 |" in summary  # the training speed table: 1024 agent-steps in 2 s
+    # the reference's score: its evaluations in the last tenth of the budget (950 and 1000; seed 1 only 1000), on the
+    # first task only, outside the normalisation (the best run is still the study's)
+    assert "| BenchMARL IPPO (reference) | -22.00 [-22.00, -22.00] (2 seeds: -22.0, -22.0) | pending |" in summary
     assert "P(heat > it)" in summary and "(3 seeds:" in summary and "seeds 0, 1, 2" in summary
     scores = list(csv.DictReader(open(out / "scores.csv")))
     assert len(scores) == 15 * 10 and {"task", "critic", "seed", "agent_steps", "value"} <= set(scores[0])
@@ -117,7 +127,8 @@ def test_bad_input_is_one_line(study, tmp_path, capsys):
     twice = [files[0], files[0], "--results-root", str(root), "--out", str(out)]
     for argv, message in ((twice, "a task is one campaign file"),
                           ([files[0], "--reps", "3"], "--reps 3"),
-                          ([files[0], "--out", files[1]], "is a file; give a folder")):
+                          ([files[0], "--out", files[1]], "is a file; give a folder"),
+                          ([files[0], "--reference", str(tmp_path / "none.csv")], "none.csv: no such file")):
         with pytest.raises(SystemExit) as stop:
             critic_study.cli(argv)
         assert stop.value.code == 2 and message in capsys.readouterr().err.strip().splitlines()[-1]

@@ -5,6 +5,8 @@ summarised with rliable (Agarwal et al., 2021).
 
     python -m sb3_coolman.campaign.critic_study examples/campaigns/critics/*.yml          # into docs/results/critics
     python -m sb3_coolman.campaign.critic_study examples/campaigns/critics/spread-n3.yml --out /tmp/study --reps 500
+    python -m sb3_coolman.campaign.critic_study examples/campaigns/critics/*.yml \
+        --reference benchmarks/results/benchmarl/evaluations.csv      # BenchMARL's MAPPO and IPPO beside them
 
 What it computes, per task (a campaign file, whose runs share one env id and one budget):
 
@@ -280,28 +282,63 @@ def _triple(values: Any, digits: int = 2) -> str:
     return f"{point:.{digits}f} [{low:.{digits}f}, {high:.{digits}f}]"
 
 
+def read_references(paths: Sequence[Path], budgets: dict[str, int]) -> list[dict[str, Any]]:
+    """
+    Runs of an outside implementation (``benchmarks/benchmarl_reference.py``'s ``evaluations.csv``: task, algorithm,
+    seed, agent_steps, eval_mean_agent_return), scored as the study's runs: their evaluations over the last tenth of
+    the study's budget on the task.
+
+    :param paths: the CSV files.
+    :param budgets: the study's budget per task (env id).
+    :return: one run per (task, algorithm, seed) on a task of the study: task, critic (``benchmarl-<algorithm>``),
+        label, seed, score.
+    """
+    curves: dict[tuple[str, str, int], list[tuple[int, float]]] = {}
+    for path in paths:
+        for row in read_rows(path):
+            task = row["task"].replace("_", "-")  # simple_spread_n3 -> the env id simple-spread-n3
+            if task in budgets:
+                key = (task, row["algorithm"], int(row["seed"]))
+                curves.setdefault(key, []).append((int(row["agent_steps"]), float(row["eval_mean_agent_return"])))
+    runs = []
+    for (task, algorithm, seed), points in sorted(curves.items()):
+        scored = [value for steps, value in points if steps >= (1.0 - SCORED_FRACTION) * budgets[task]]
+        if scored and max(steps for steps, _ in points) >= (1.0 - SCORED_FRACTION / 2) * budgets[task]:
+            runs.append(dict(task=task, critic=f"benchmarl-{algorithm}", label=f"BenchMARL {algorithm.upper()} (reference)",
+                             seed=seed, score=float(np.mean(scored))))
+    return runs
+
+
+def _score_cell(scores: Sequence[float]) -> str:
+    """:return: a task's cell: the mean over seeds [Student's t 95% interval] (the seeds' scores), or pending."""
+    if not scores:
+        return "pending"
+    low, high = t_interval(list(scores))
+    interval = f" [{low:.2f}, {high:.2f}]" if len(scores) > 1 else ""
+    listed = f"{len(scores)} seed{'' if len(scores) == 1 else 's'}: {', '.join(f'{score:.1f}' for score in scores)}"
+    return f"{np.mean(scores):.2f}{interval} ({listed})"
+
+
 def summary_lines(runs: list[dict[str, Any]], random: dict[str, float], tasks: Sequence[str], critics: Sequence[str],
-                  labels: dict[str, str], stats: Optional[dict[str, Any]], seeds: Sequence[int], reps: int) -> list[str]:
+                  labels: dict[str, str], stats: Optional[dict[str, Any]], seeds: Sequence[int], reps: int,
+                  references: Sequence[dict[str, Any]] = ()) -> list[str]:
     """:return: the study's ``summary.md``: raw scores per task, the normalised aggregates, P(heat > X)."""
     lines = ["# The critic study", "",
              "Score of a run: the mean agent return of its greedy evaluations during training over the last tenth of the "
              "budget. Per task: the mean over seeds with Student's t 95% interval, then the seeds' scores.", "",
              "| critic | " + " | ".join(f"{task} (budget {_budget(runs, task)})" for task in tasks) + " |",
              "| --- |" + " --- |" * len(tasks)]
-    for critic in critics:
-        cells = []
-        for task in tasks:
-            scores = [run["score"] for run in sorted(runs, key=lambda run: run["seed"])
-                      if run["task"] == task and run["critic"] == critic]
-            if not scores:
-                cells.append("pending")
-                continue
-            low, high = t_interval(scores)
-            interval = f" [{low:.2f}, {high:.2f}]" if len(scores) > 1 else ""
-            listed = f"{len(scores)} seed{'' if len(scores) == 1 else 's'}: {', '.join(f'{score:.1f}' for score in scores)}"
-            cells.append(f"{np.mean(scores):.2f}{interval} ({listed})")
-        lines.append(f"| {labels[critic]} | " + " | ".join(cells) + " |")
+    rows = [(critic, labels[critic], runs) for critic in critics]
+    rows += [(name, next(run["label"] for run in references if run["critic"] == name), references)
+             for name in dict.fromkeys(run["critic"] for run in references)]
+    for critic, label, members in rows:
+        cells = [_score_cell([run["score"] for run in sorted(members, key=lambda run: run["seed"])
+                              if run["task"] == task and run["critic"] == critic]) for task in tasks]
+        lines.append(f"| {label} | " + " | ".join(cells) + " |")
     lines.append("| random policy | " + " | ".join(f"{random[task]:.2f}" for task in tasks) + " |")
+    if references:
+        lines += ["", "The references are another implementation with its own settings (their script's docstring lists "
+                  "what differs); they are outside the normalisation and the statistics below."]
     lines += ["", "Training speed: agent-steps per second of each run's training (its evaluations included), the median "
               "over seeds; read them as ratios within a task, since the runs shared their machine with other work "
               "(each run's run.json says which machine).", "",
@@ -347,6 +384,9 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--out", default="docs/results/critics", help="output folder (default: docs/results/critics)")
     parser.add_argument("--reps", type=int, default=2000, help="bootstrap replications (default: 2000)")
     parser.add_argument("--seed", type=int, default=0, help="seed of the bootstrap (default: 0)")
+    parser.add_argument("--reference", nargs="*", default=[],
+                        help="evaluations.csv files of outside implementations (benchmarks/benchmarl_reference.py's), "
+                             "shown beside the critics")
     parser.add_argument("--random-episodes", type=int, default=100,
                         help="episodes of the random policy per task not yet in random.csv (default: 100)")
     return parser
@@ -364,6 +404,9 @@ def main(argv: Optional[list[str]] = None) -> int:
     out = Path(args.out)
     if out.exists() and not out.is_dir():
         parser.error(f"--out {args.out} is a file; give a folder")
+    for path in args.reference:
+        if not Path(path).is_file():
+            parser.error(f"--reference {path}: no such file (benchmarks/benchmarl_reference.py writes it)")
     campaigns = [load_campaign(path) for path in args.campaigns]
     evaluations: list[dict[str, Any]] = []
     runs: list[dict[str, Any]] = []
@@ -410,8 +453,10 @@ def main(argv: Optional[list[str]] = None) -> int:
             fieldnames=["reference", "other", "point", "low", "high"])
         for path in _plot(stats, labels, out):
             print(f"wrote {shown_path(path)}")
+    budgets = {run["task"]: run["n_timesteps"] for run in runs}
+    references = read_references([Path(path) for path in args.reference], budgets)
     write_text_atomically(out / "summary.md", "\n".join(summary_lines(runs, random, tasks, critics, labels, stats,
-                                                                      seeds, args.reps)) + "\n")
+                                                                      seeds, args.reps, references)) + "\n")
     print(f"wrote {shown_path(out / 'summary.md')}")
     return 0
 
