@@ -876,3 +876,22 @@ def test_the_ladder_table_tests_each_entry_against_coolman_over_seeds():
     assert lines[0].startswith("| entry | seeds | ladder score | p vs coolman | K/D dqn |")
     assert lines[2].startswith("| coolman | 3 | 0.610 [") and "| - |" in lines[2]
     assert f"| {expected:.3g} |" in lines[3]
+
+
+def test_ladder_summaries_naming_a_rung_by_its_opponent_are_read_by_rung(tmp_path):
+    """A ladder summary may name the coolman rung by the opponent it plays (coolman-vsdqn): one column either way."""
+    from sb3_coolman.campaign.results import write_ladder_summary
+    from sb3_coolman.campaign.spec import load_campaign
+
+    spec = load_campaign(write_campaign(tmp_path, evaluation={"ladder": "v1"},
+                                        defaults={"seeds": [0, 1], "n_timesteps": 96, "env_kwargs": TINY_ENV}))
+    results = tmp_path / "results"
+    for seed, name, kd in ((0, "coolman", 0.9), (1, "coolman-vsdqn", 1.1)):
+        (results / f"coolman_s{seed}").mkdir(parents=True)
+        opponents = [dict(opponent="dqn", kd_ratio=1.0, hits=10.0), dict(opponent=name, kd_ratio=kd, hits=20.0)]
+        for file in ("ladder_ladder.json", "ladder_select_ladder.json"):
+            (results / f"coolman_s{seed}" / file).write_text(json.dumps([dict(ladder="v1", score=0.5, opponents=opponents)]))
+    assert write_ladder_summary(spec, results) is not None
+    rows = list(csv.DictReader(open(results / "ladder.csv")))
+    assert [row["kd_coolman"] for row in rows] == ["0.9", "1.1"] and "kd_coolman-vsdqn" not in rows[0]
+    assert "| K/D coolman |" in (results / "ladder.md").read_text()

@@ -219,6 +219,8 @@ def read_ladder_scores(campaign: Campaign, results_dir: Path, use: str = "report
     :return: one row per run with a ladder evaluation in the results: ``run_id``, ``entry``, ``label``, ``algo``,
         ``seed``, ``score`` and, per opponent, its K/D (``kd_<opponent>``) and hits (``hits_<opponent>``).
     """
+    from sb3_coolman.envs.ladder import get_ladder
+
     name = LADDER_EVALUATIONS[use][0].replace(".csv", "_ladder.json")
     rows = []
     for spec in campaign.runs:
@@ -228,9 +230,12 @@ def read_ladder_scores(campaign: Campaign, results_dir: Path, use: str = "report
         (summary,) = json.loads(path.read_text())
         row = dict(run_id=spec.run_id, entry=spec.entry, label=spec.label, algo=spec.algo, seed=spec.seed,
                    ladder=summary["ladder"], score=summary["score"])
+        # a summary may name a rung by the opponent it plays (coolman-vsdqn for the rung coolman): by rung here
+        rung_of = {entry.opponent: entry.name for entry in get_ladder(summary["ladder"]) if entry.opponent}
         for opponent in summary["opponents"]:
-            row[f"kd_{opponent['opponent']}"] = opponent["kd_ratio"]
-            row[f"hits_{opponent['opponent']}"] = opponent["hits"]
+            rung = rung_of.get(opponent["opponent"], opponent["opponent"])
+            row[f"kd_{rung}"] = opponent["kd_ratio"]
+            row[f"hits_{rung}"] = opponent["hits"]
         rows.append(row)
     return rows
 
@@ -257,7 +262,7 @@ def ladder_table(rows: list[dict[str, Any]], baseline: Optional[str] = None) -> 
         baseline = next((entry for entry, members in by_entry.items() if members[0]["algo"] == "coolman_ppo"),
                         next(iter(by_entry)))
     base = [row["score"] for row in by_entry.get(baseline, [])]
-    opponents = [key[3:] for key in rows[0] if key.startswith("kd_")]
+    opponents = list(dict.fromkeys(key[3:] for row in rows for key in row if key.startswith("kd_")))
     lines = [f"| entry | seeds | ladder score | p vs {baseline} | " + " | ".join(f"K/D {o}" for o in opponents) + " |",
              "|" + " --- |" * (4 + len(opponents))]
     for entry, members in by_entry.items():
@@ -285,7 +290,8 @@ def write_ladder_summary(campaign: Campaign, results_dir: Path) -> Optional[Path
     rows = read_ladder_scores(campaign, results_dir)
     if not rows:
         return None
-    write_csv_atomically(results_dir / "ladder.csv", rows)
+    # every column of every row: runs of different ladders or versions may hold different opponents
+    write_csv_atomically(results_dir / "ladder.csv", rows, fieldnames=list(dict.fromkeys(key for row in rows for key in row)))
     selection = read_ladder_scores(campaign, results_dir, "select")
     lines = [f"# Campaign {campaign.name} on ladder {rows[0]['ladder']}", "",
              f"Every final model, greedy, {campaign.evaluation['ladder_episodes']} respawn battles per opponent. The "

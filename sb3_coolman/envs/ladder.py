@@ -185,6 +185,8 @@ def evaluate_ladder(
                                   confidence=confidence, n_envs=n_envs, seed=seed, opponent=entry.opponent or entry.name,
                                   **battle_kwargs)
         episodes = results.pop("episodes")
+        # the rung's name identifies it in every table; "plays" is the opponent it stands for
+        results["opponent"], results["plays"] = entry.name, entry.opponent or entry.name
         share = kill_share([e["hits"] for e in episodes], [e["expired"] for e in episodes])
         results["kill_share"] = float(share.mean())
         low, high = t_interval(share, confidence, lower_bound=0.0)
