@@ -1,0 +1,30 @@
+algo: ppo
+env: battle-8v8-league
+n_timesteps: 4000000
+seed: 0
+log_folder: /root/coolman_runs/league/ppo_s0
+eval_freq: 200000
+eval_episodes: 5
+eval_stochastic: false
+eval_respawn: false
+eval_env_kwargs: {}
+n_eval_envs: 1
+log_interval: -1
+save_freq: 100000
+keep_checkpoints: 1
+save_replay_buffer: false
+tensorboard_log: ''
+conf_file: null
+hyperparams: {}
+env_kwargs: {}
+trained_agent: ''
+device: auto
+num_threads: 1
+verbose: 1
+no_progress: true
+hyperparams_file: /work/runner2/sb3_coolman/hyperparams/ppo.yml
+resumes:
+- from: rl_model_2375296_steps.zip
+  agent_steps: 2375296
+  n_timesteps: 4000000
+  time: '2026-12-24T04:00:47'
