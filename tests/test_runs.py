@@ -407,3 +407,15 @@ def test_keep_checkpoints_zero_keeps_every_one_and_one_keeps_the_latest(tmp_path
     assert prune_checkpoints(tmp_path, 0) == [] and len(list_checkpoints(tmp_path)) == 3
     prune_checkpoints(tmp_path, 1)
     assert [steps for steps, _ in list_checkpoints(tmp_path)] == [96]
+
+
+def test_plot_curves_reads_the_group_size_of_a_pettingzoo_run(tmp_path):
+    """A committed simple-spread-n3 run of the critic study: 3 agents, one evaluation every 10k agent-steps."""
+    pytest.importorskip("mpe2")
+    from sb3_coolman import plot_curves
+
+    run = Path(__file__).resolve().parents[1] / "docs/results/campaign/critics-spread-n3/heat_s0"
+    assert plot_curves.run_info(run)["n_agents"] == 3
+    x, y = plot_curves.load_curve(run, "eval", "steps", window=20)
+    assert len(x) == len(y) == 20 and x[-1] > 190_000 and np.all(y < 0)
+    assert plot_curves.main(["--runs", str(run), "--source", "eval", "--output", str(tmp_path / "c.png")])
