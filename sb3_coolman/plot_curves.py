@@ -30,7 +30,7 @@ import numpy as np
 
 from sb3_coolman.zoo.algos import ALGOS, model_steps
 from sb3_coolman.zoo.cli import run_cli
-from sb3_coolman.zoo.envs import ENV_IDS, PARALLEL_ENV_IDS, get_env_kwargs, make_parallel_env_id
+from sb3_coolman.zoo.envs import ENV_IDS, PARALLEL_ENV_IDS, get_env_kwargs, parallel_group_size
 from sb3_coolman.zoo.hyperparams import parse_policy_kwargs
 from sb3_coolman.zoo.runs import default_log_folder, read_monitor_csv, read_run_config
 
@@ -80,9 +80,7 @@ def run_info(run: Path) -> dict[str, Any]:
         k_neighbors = parse_policy_kwargs(config.get("hyperparams", {}).get("policy_kwargs")).get("k_neighbors", 2)
     if env_id in PARALLEL_ENV_IDS:
         # a PettingZoo env id: its critic group size, read from one copy of the env it trained on
-        env = make_parallel_env_id(env_id, {**get_env_kwargs(env_id), **config.get("env_kwargs", {})}, monitor=False)
-        env_kwargs["n_agents"] = env.n_agents
-        env.close()
+        env_kwargs["n_agents"] = parallel_group_size(env_id, {**get_env_kwargs(env_id), **config.get("env_kwargs", {})})
     if "n_agents" not in env_kwargs:
         raise ValueError(f"{run}: no config.yml/args.yml saying how many agents the battle had (was it written by train.py?).")
     return dict(algo=algo, n_agents=int(env_kwargs["n_agents"]), k_neighbors=k_neighbors, seed=config.get("seed"),

@@ -31,7 +31,7 @@ from sb3_coolman.tuning.samplers import (
     sample_coolman_params,
 )
 from sb3_coolman.zoo.algos import get_algo_class
-from sb3_coolman.zoo.envs import PARALLEL_ENV_IDS, get_env_kwargs, make_parallel_env_id, parallel_env_fn
+from sb3_coolman.zoo.envs import PARALLEL_ENV_IDS, get_env_kwargs, make_parallel_env_id, parallel_env_fn, parallel_group_size
 from sb3_coolman.zoo.hyperparams import SCHEDULE_KEYS, preprocess_hyperparams, to_yaml_value
 
 #: The algorithm tuned by default (a key of :data:`sb3_coolman.zoo.ALGOS`).
@@ -161,14 +161,8 @@ class ObjectiveSettings:
 
 @functools.lru_cache(maxsize=8)
 def _parallel_group_size(env_id: str, env_kwargs: tuple[tuple[str, Any], ...]) -> int:
-    """The critic group size of a PettingZoo env id with these factory arguments (one copy is made and closed)."""
-    env = make_parallel_env_id(env_id, dict(env_kwargs), n_envs=1, monitor=False)
-    try:
-        if env.n_agents is None:
-            raise ValueError(f"{env_id}: the learning teams have unequal sizes {env.group_sizes}; CoolmanPPO needs one size")
-        return int(env.n_agents)
-    finally:
-        env.close()
+    """:func:`sb3_coolman.zoo.envs.parallel_group_size`, once per env id and arguments (a property reads it often)."""
+    return parallel_group_size(env_id, dict(env_kwargs))
 
 
 def make_trial_env(settings: ObjectiveSettings, env_kwargs: dict[str, Any], n_envs: int, seed: Optional[int] = None) -> Any:

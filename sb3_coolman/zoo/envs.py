@@ -167,3 +167,19 @@ def agent_steps_to_calls(agent_steps: int, n_slots: int) -> int:
     if n_slots <= 0:
         raise ValueError(f"n_slots must be positive, got {n_slots}.")
     return max(agent_steps // n_slots, 1)
+
+
+def parallel_group_size(env_id: str, env_kwargs: Optional[dict[str, Any]] = None) -> int:
+    """
+    :param env_id: a key of :data:`PARALLEL_ENV_IDS`.
+    :param env_kwargs: arguments of the env factory (default: the entry's).
+    :return: the critic group size of the env id's vec env (one copy is made and closed).
+    :raises ValueError: when its learning teams have unequal sizes (CoolmanPPO needs one).
+    """
+    env = make_parallel_env_id(env_id, env_kwargs, n_envs=1, monitor=False)
+    try:
+        if env.n_agents is None:
+            raise ValueError(f"{env_id}: the learning teams have unequal sizes {env.group_sizes}; CoolmanPPO needs one size")
+        return int(env.n_agents)
+    finally:
+        env.close()
